@@ -1,0 +1,107 @@
+"""The ``frugal-jax`` command line: train, eval, render, make-scene."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EPILOG = """examples:
+  frugal-jax train tensorf --data object --width 64 --height 64 --steps 300 --preset fast --out runs/tensorf-object
+  frugal-jax eval runs/tensorf-object
+  frugal-jax render runs/tensorf-object --trajectory spiral --frames 60
+  frugal-jax make-scene forward --format llff --out scenes/forward --width 64 --height 48
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    from .data.synthetic import BUILTIN_SCENES, WRITER_FORMATS
+    from .methods import METHODS
+
+    p = argparse.ArgumentParser(prog="frugal-jax", description="Few-view scene reconstruction in JAX.",
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a method into a run directory")
+    t.add_argument("method", choices=sorted(METHODS))
+    t.add_argument("--data", required=True, help=f"scene folder or built-in scene {list(BUILTIN_SCENES)}")
+    t.add_argument("--views", type=int, default=None, help="training views to keep (default all)")
+    t.add_argument("--steps", type=int, default=None, help="training steps (default: the paper's)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default=None, help="run directory (default runs/<method>-<data>)")
+    t.add_argument("--width", type=int, default=100, help="built-in scene width")
+    t.add_argument("--height", type=int, default=100, help="built-in scene height")
+    t.add_argument("--preset", choices=("paper", "fast"), default="paper",
+                   help="paper: the method's published settings; fast: sized to the images for CPU runs")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config setting")
+    t.add_argument("--eval-every", type=int, default=0, help="test-PSNR interval for curve.csv")
+    t.add_argument("--ckpt-every", type=int, default=1000)
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    t.add_argument("--no-progress", action="store_true")
+
+    e = sub.add_parser("eval", help="recompute a run's metrics from its checkpoint")
+    e.add_argument("run")
+
+    r = sub.add_parser("render", help="render a trajectory of a trained run to PNGs and an mp4")
+    r.add_argument("run")
+    r.add_argument("--trajectory", choices=("test", "spiral"), default="spiral")
+    r.add_argument("--frames", type=int, default=60)
+
+    m = sub.add_parser("make-scene", help="write a built-in procedural scene in a real on-disk format")
+    m.add_argument("scene", choices=BUILTIN_SCENES)
+    m.add_argument("--format", choices=WRITER_FORMATS, required=True)
+    m.add_argument("--out", required=True)
+    m.add_argument("--width", type=int, default=100)
+    m.add_argument("--height", type=int, default=100)
+    m.add_argument("--views", type=int, default=None)
+    m.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def _summary(metrics: dict) -> str:
+    keys = ("psnr", "ssim", "depth_l1", "train_seconds", "steps", "samples_per_ray", "flops_per_pixel", "n_params")
+    return json.dumps({k: metrics.get(k) for k in keys}, indent=1)
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit status (errors are printed as one line, status 2)."""
+    args = _parser().parse_args(argv)
+    from . import runs
+    from .data import SceneFormatError
+    from .io import CheckpointError, RunDirError
+    from .train.loop import Interrupted
+
+    try:
+        if args.command == "train":
+            from .methods import get_method
+            config_cls, _ = get_method(args.method)
+            out = args.out or f"runs/{args.method}-{Path(args.data).name}"
+            metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
+                                 width=args.width, height=args.height, preset=args.preset,
+                                 overrides=runs.parse_overrides(config_cls, args.set), resume=args.resume,
+                                 overwrite=args.overwrite, progress=not args.no_progress,
+                                 eval_every=args.eval_every, ckpt_every=args.ckpt_every)
+            print(_summary(metrics))
+            print(f"results in {out}/ (metrics.json, curve.csv, renders/, depth/, checkpoints/)")
+        elif args.command == "eval":
+            print(_summary(runs.evaluate(args.run)))
+        elif args.command == "render":
+            print(f"wrote {runs.render(args.run, args.trajectory, args.frames)}")
+        elif args.command == "make-scene":
+            from .data.synthetic import make_scene, write_scene
+            kwargs = {} if args.views is None else {"views": args.views}
+            scene = make_scene(args.scene, width=args.width, height=args.height, seed=args.seed, **kwargs)
+            print(f"wrote {write_scene(scene, args.format, args.out)}")
+    except Interrupted as err:
+        print(f"frugal-jax: {err}", file=sys.stderr)
+        return 130
+    except (SceneFormatError, CheckpointError, RunDirError, ValueError, FileNotFoundError, KeyError) as err:
+        print(f"frugal-jax: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

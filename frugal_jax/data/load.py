@@ -1,0 +1,83 @@
+"""Format detection and the one entry point, :func:`load_scene`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .blender import load_blender
+from .dtu import load_dtu
+from .errors import SceneFormatError
+from .llff import load_llff
+from .scene import Scene
+
+#: The file whose presence identifies each format, in detection order.
+MARKERS = {"blender": "transforms_train.json", "llff": "poses_bounds.npy", "dtu": "cameras.npz"}
+
+
+def detect_format(path) -> str:
+    """Name the format of a scene folder from its marker file.
+
+    Args:
+        path: scene folder.
+
+    Returns:
+        "blender", "llff" or "dtu".
+
+    Raises:
+        SceneFormatError: the folder is missing, is a file, or holds no marker file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise SceneFormatError(path, "scene folder does not exist")
+    if not path.is_dir():
+        raise SceneFormatError(path, "is a file; expected a scene folder")
+    for fmt, marker in MARKERS.items():
+        if (path / marker).is_file():
+            return fmt
+    looked = ", ".join(f"{m} ({f})" for f, m in MARKERS.items())
+    raise SceneFormatError(path, f"no known scene format: looked for {looked}")
+
+
+def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsample: int | None = None,
+               ndc: bool | None = None, white_background: bool = True, test_every: int = 8,
+               train_ids=None, test_ids=None) -> Scene:
+    """Load a scene folder into a :class:`Scene` (OpenCV axes, see :mod:`frugal_jax.cameras`).
+
+    Args:
+        path: scene folder.
+        fmt: "blender", "llff" or "dtu"; detected from the marker file when None.
+        views: keep this many training views (uniformly spread over the training
+            candidates: ``round(linspace(0, M - 1, views))``; an explicit ``train_ids``
+            is a priority list, as in RegNeRF's DTU protocol, and its first ``views`` are
+            kept). More than exist is refused.
+        downsample: integer factor for quick runs (area-averaged images, K scaled;
+            LLFF reads images_{k}/ when it exists).
+        ndc: NDC rays; LLFF only, where it defaults to True.
+        white_background: composite RGBA images on white (else black).
+        test_every: LLFF/DTU test split ``ids[::test_every]`` (Blender uses its split files).
+        train_ids, test_ids: explicit view ids replacing the format's split.
+
+    Returns:
+        the loaded :class:`Scene`.
+
+    Raises:
+        SceneFormatError: for any bad or missing file, naming the file and the fault.
+        ValueError: for bad arguments (unknown fmt, ndc for a non-LLFF scene, ...).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise SceneFormatError(path, "scene folder does not exist")
+    if fmt is None:
+        fmt = detect_format(path)
+    if fmt not in MARKERS:
+        raise ValueError(f"unknown scene format {fmt!r}; expected one of {sorted(MARKERS)}")
+    if fmt != "llff" and ndc:
+        raise ValueError(f"ndc=True is for forward-facing LLFF scenes, not {fmt} ({path})")
+    if fmt == "blender":
+        return load_blender(path, views=views, downsample=downsample, white_background=white_background,
+                            train_ids=train_ids, test_ids=test_ids)
+    if fmt == "llff":
+        return load_llff(path, views=views, downsample=downsample, ndc=ndc, test_every=test_every,
+                         train_ids=train_ids, test_ids=test_ids)
+    return load_dtu(path, views=views, downsample=downsample, white_background=white_background,
+                    test_every=test_every, train_ids=train_ids, test_ids=test_ids)

@@ -1,0 +1,34 @@
+"""Exact procedural scenes: analytic ray casting, GT meshes, writers to Blender / LLFF / DTU layouts."""
+
+from .mesh import primitive_mesh as primitive_mesh, scene_mesh as scene_mesh
+from .primitives import (
+    Box as Box,
+    Hit as Hit,
+    Plane as Plane,
+    Rectangle as Rectangle,
+    Sphere as Sphere,
+    Torus as Torus,
+    random_rotation as random_rotation,
+    rotation_matrix as rotation_matrix,
+)
+from .render import (
+    RayHits as RayHits,
+    render_view as render_view,
+    render_views as render_views,
+    shade as shade,
+    shade_surface as shade_surface,
+    trace as trace,
+)
+from .scenes import (
+    BUILTIN_SCENES as BUILTIN_SCENES,
+    Light as Light,
+    Material as Material,
+    SceneSpec as SceneSpec,
+    forward_cameras as forward_cameras,
+    forward_spec as forward_spec,
+    make_scene as make_scene,
+    object_cameras as object_cameras,
+    object_spec as object_spec,
+)
+from .textures import Texture as Texture, sample_texture as sample_texture
+from .writers import WRITER_FORMATS as WRITER_FORMATS, write_scene as write_scene

@@ -1,0 +1,218 @@
+"""Write a Scene in the published on-disk layouts: Blender (NeRF synthetic), LLFF, DTU (IDR / NeuS).
+
+* ``blender``: ``transforms_{train,val,test}.json`` ({"camera_angle_x", "frames": [{"file_path":
+  "./train/r_0", "rotation": 0.0, "transform_matrix": OpenGL-axes c2w}]}), RGBA 8-bit PNGs with
+  un-premultiplied colour and coverage alpha, plus ``<file_path>_depth.exr`` (float32 ray distance,
+  channel "Y") and ``<file_path>_normal.exr`` (world normals, RGB) when the scene has them.
+* ``llff``: ``poses_bounds.npy`` (N, 17) float64 rows [flattened 3x5 (down, right, back, centre, hwf),
+  near, far] with per-view z-depth bounds, ``images/imageNNN.png`` and ``images_4/`` (4x area-averaged).
+* ``dtu``: ``cameras.npz`` (``world_mat_i`` = [K [R|t]; 0 0 0 1], ``scale_mat_i`` = unit sphere ->
+  world), ``image/NNNNNN.png`` (RGB composited on black) and ``mask/NNN.png`` (0 / 255).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ... import cameras
+
+WRITER_FORMATS = ("blender", "llff", "dtu")
+LLFF_FACTOR = 4
+
+
+def _uint8(x) -> np.ndarray:
+    """[0, 1] floats -> uint8 by rounding."""
+    return np.round(np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def _write_png(path: Path, img) -> None:
+    import imageio.v3 as iio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, _uint8(img))
+
+
+def _write_exr(path: Path, channels: dict) -> None:
+    """Write float32 channels {name: (H, W) or "RGB": (H, W, 3)} to a ZIP-compressed scanline EXR."""
+    import OpenEXR
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    OpenEXR.File(header, data).write(str(path))
+
+
+def scene_alpha(scene) -> np.ndarray:
+    """(N, H, W) coverage: the masks of a scene composited on a background, ones for opaque scenes."""
+    if scene.background is None or scene.masks is None:
+        return np.ones(scene.images.shape[:3])
+    return np.asarray(scene.masks, dtype=np.float64)
+
+
+def object_colors(scene) -> np.ndarray:
+    """(N, H, W, 3) un-premultiplied colour: (image - (1 - alpha) background) / alpha (0 where alpha = 0)."""
+    img = np.asarray(scene.images, dtype=np.float64)
+    if scene.background is None or scene.masks is None:
+        return img
+    a = scene_alpha(scene)[..., None]
+    fg = img - (1.0 - a) * np.asarray(scene.background, dtype=np.float64)
+    return np.clip(np.where(a > 0, fg / np.where(a > 0, a, 1.0), 0.0), 0.0, 1.0)
+
+
+def on_black(scene) -> np.ndarray:
+    """(N, H, W, 3) images composited on black instead of the scene's background."""
+    img = np.asarray(scene.images, dtype=np.float64)
+    if scene.background is None or scene.masks is None:
+        return img
+    a = scene_alpha(scene)[..., None]
+    return np.clip(img - (1.0 - a) * np.asarray(scene.background, dtype=np.float64), 0.0, 1.0)
+
+
+def _centred_square_pixels(scene, fmt: str):
+    """Check fx == fy and a centred principal point in every view; return the (N,) focal lengths."""
+    K = np.asarray(scene.intrinsics, dtype=np.float64)
+    fx, fy, cx, cy = K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]
+    if not np.allclose(fx, fy, rtol=1e-6, atol=0.0):
+        raise ValueError(f"{fmt} format needs fx == fy (square pixels); got fx {fx[0]}, fy {fy[0]}")
+    if not (np.allclose(cx, 0.5 * scene.width, atol=1e-6) and np.allclose(cy, 0.5 * scene.height, atol=1e-6)):
+        raise ValueError(f"{fmt} format needs the principal point at the image centre "
+                         f"({0.5 * scene.width}, {0.5 * scene.height}); got ({cx[0]}, {cy[0]})")
+    return fx
+
+
+def _split_ids(scene):
+    return (("train", scene.train_ids), ("val", scene.val_ids), ("test", scene.test_ids))
+
+
+def write_blender(scene, out_dir: Path) -> Path:
+    """Blender / NeRF-synthetic layout (see module docs). One shared focal length is required."""
+    fx = _centred_square_pixels(scene, "blender")
+    if not np.allclose(fx, fx[0], rtol=1e-9):
+        raise ValueError("blender format has one camera_angle_x per file; the views' focal lengths differ")
+    angle_x = float(2.0 * np.arctan(0.5 * scene.width / fx[0]))
+    rgba = np.concatenate([object_colors(scene), scene_alpha(scene)[..., None]], axis=-1)
+    normals = scene.meta.get("normals") if isinstance(scene.meta, dict) else None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for split, ids in _split_ids(scene):
+        frames = []
+        for j, i in enumerate(np.asarray(ids, dtype=np.int64)):
+            rel = f"./{split}/r_{j}"
+            gl = cameras.opengl_to_opencv(np.asarray(scene.c2w[i], dtype=np.float64))
+            frames.append({"file_path": rel, "rotation": 0.0, "transform_matrix": gl.tolist()})
+            base = out_dir / split / f"r_{j}"
+            _write_png(base.with_name(base.name + ".png"), rgba[i])
+            if scene.depth is not None:
+                _write_exr(base.with_name(base.name + "_depth.exr"), {"Y": scene.depth[i]})
+            if normals is not None:
+                _write_exr(base.with_name(base.name + "_normal.exr"), {"RGB": normals[i]})
+        doc = {"camera_angle_x": angle_x, "frames": frames}
+        (out_dir / f"transforms_{split}.json").write_text(json.dumps(doc, indent=2))
+    return out_dir
+
+
+def view_z_bounds(scene) -> np.ndarray:
+    """(N, 2) min / max camera z-depth of the content each view sees (scene near / far without depth)."""
+    n = scene.n_views
+    depth_z = scene.meta.get("depth_z") if isinstance(scene.meta, dict) else None
+    if depth_z is None and scene.depth is not None:
+        z = []
+        for i in range(n):
+            _, d = scene.rays(i)
+            z.append(np.asarray(scene.depth[i], dtype=np.float64) * (d @ scene.c2w[i][:3, 2]))
+        depth_z = np.stack(z)
+    bounds = np.tile([float(scene.near), float(scene.far)], (n, 1))
+    if depth_z is None:
+        return bounds
+    for i in range(n):
+        z = np.asarray(depth_z[i], dtype=np.float64)
+        z = z[z > 0]
+        if z.size:
+            bounds[i] = z.min(), z.max()
+    return bounds
+
+
+def llff_poses_bounds(scene) -> np.ndarray:
+    """(N, 17) float64 LLFF rows: 3x5 [down, right, back, centre, (H, W, focal)] flattened, near, far."""
+    focal = _centred_square_pixels(scene, "llff")
+    c2w = np.asarray(scene.c2w, dtype=np.float64)
+    right, down, forward = c2w[:, :3, 0], c2w[:, :3, 1], c2w[:, :3, 2]
+    hwf = np.stack([np.full(len(c2w), float(scene.height)), np.full(len(c2w), float(scene.width)), focal], -1)
+    mat = np.stack([down, right, -forward, c2w[:, :3, 3], hwf], axis=-1)  # (N, 3, 5), columns
+    return np.concatenate([mat.reshape(-1, 15), view_z_bounds(scene)], axis=-1)
+
+
+def downsample_area(img, factor: int) -> np.ndarray:
+    """(H, W, C) -> (H / factor, W / factor, C) by averaging factor x factor blocks."""
+    h, w, c = img.shape
+    return img.reshape(h // factor, factor, w // factor, factor, c).mean(axis=(1, 3))
+
+
+def write_llff(scene, out_dir: Path) -> Path:
+    """LLFF layout (see module docs); H and W must be divisible by 4 for images_4."""
+    if scene.height % LLFF_FACTOR or scene.width % LLFF_FACTOR:
+        raise ValueError(f"llff writer needs height and width divisible by {LLFF_FACTOR} for images_{LLFF_FACTOR}; "
+                         f"got {scene.height}x{scene.width} (HxW)")
+    rows = llff_poses_bounds(scene)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.save(out_dir / "poses_bounds.npy", rows)
+    digits = max(3, len(str(scene.n_views - 1)))
+    for i in range(scene.n_views):
+        img = np.asarray(scene.images[i], dtype=np.float64)
+        name = f"image{i:0{digits}d}.png"
+        _write_png(out_dir / "images" / name, img)
+        _write_png(out_dir / f"images_{LLFF_FACTOR}" / name, downsample_area(img, LLFF_FACTOR))
+    return out_dir
+
+
+def enclosing_sphere(scene):
+    """(centre (3,), radius) enclosing the object: GT mesh vertices if meta has "mesh", else the bbox; radius +5%."""
+    mesh = scene.meta.get("mesh") if isinstance(scene.meta, dict) else None
+    if mesh is not None:
+        pts = np.asarray(mesh.vertices, dtype=np.float64)
+    else:
+        b = np.asarray(scene.bbox, dtype=np.float64)
+        pts = np.array([[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    center = 0.5 * (pts.min(0) + pts.max(0))
+    return center, 1.05 * float(np.max(np.linalg.norm(pts - center, axis=-1)))
+
+
+def dtu_cameras(scene) -> dict:
+    """{"world_mat_i", "scale_mat_i"} (4, 4) float64 arrays of every view, IDR / NeuS convention."""
+    center, radius = enclosing_sphere(scene)
+    scale = np.diag([radius, radius, radius, 1.0])
+    scale[:3, 3] = center
+    out = {}
+    for i in range(scene.n_views):
+        w2c = cameras.world_to_camera(np.asarray(scene.c2w[i], dtype=np.float64))
+        P = np.eye(4)
+        P[:3, :4] = np.asarray(scene.intrinsics[i], dtype=np.float64) @ w2c[:3, :4]
+        out[f"world_mat_{i}"] = P
+        out[f"scale_mat_{i}"] = scale.copy()
+    return out
+
+
+def write_dtu(scene, out_dir: Path) -> Path:
+    """DTU (IDR / NeuS) layout (see module docs); masks are alpha >= 0.5."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez(out_dir / "cameras.npz", **dtu_cameras(scene))
+    rgb = on_black(scene)
+    masks = np.ones(scene.images.shape[:3]) if scene.masks is None else np.asarray(scene.masks) >= 0.5
+    for i in range(scene.n_views):
+        _write_png(out_dir / "image" / f"{i:06d}.png", rgb[i])
+        _write_png(out_dir / "mask" / f"{i:03d}.png", masks[i].astype(np.float64))
+    return out_dir
+
+
+def write_scene(scene, fmt: str, out_dir) -> Path:
+    """Write ``scene`` to ``out_dir`` (created) in format ``fmt`` (one of WRITER_FORMATS).
+
+    Returns:
+        The output folder as a Path.
+    """
+    writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu}
+    if fmt not in writers:
+        raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
+    return writers[fmt](scene, Path(out_dir))

@@ -1,0 +1,36 @@
+"""Regularisers on factorised feature grids (TensoRF-style planes and lines)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+
+from ..fields.tensorf import density_l1, plane_tv
+from .terms import as_weight
+
+
+class DensityL1(eqx.Module):
+    """TensoRF's L1 on the density planes and lines (sparsity of the density grid)."""
+
+    weight: jax.Array = eqx.field(converter=as_weight)
+
+    def __call__(self, out, batch, params):
+        return density_l1(params)
+
+
+class DensityTV(eqx.Module):
+    """Total variation of the density planes."""
+
+    weight: jax.Array = eqx.field(converter=as_weight)
+
+    def __call__(self, out, batch, params):
+        return plane_tv(params.density_planes)
+
+
+class AppearanceTV(eqx.Module):
+    """Total variation of the appearance planes."""
+
+    weight: jax.Array = eqx.field(converter=as_weight)
+
+    def __call__(self, out, batch, params):
+        return plane_tv(params.app_planes)

@@ -1,0 +1,19 @@
+"""Methods: one module per method, each a config dataclass plus a run class built from it."""
+
+from __future__ import annotations
+
+from . import tensorf
+
+#: name -> (config class, run class). Every run class follows the protocol of train/loop.py.
+METHODS = {"tensorf": (tensorf.TensoRFConfig, tensorf.TensoRFRun)}
+
+
+def get_method(name: str):
+    """(config class, run class) of a method, with a clear error for an unknown name."""
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; available: {sorted(METHODS)}") from None
+
+
+__all__ = ["METHODS", "get_method", "tensorf"]

@@ -1,0 +1,38 @@
+"""Metrics: image quality (PSNR, SSIM, DTU masked), depth errors, compute cost."""
+
+from .depth import (
+    abs_rel as abs_rel,
+    delta1 as delta1,
+    depth_l1 as depth_l1,
+    depth_rmse as depth_rmse,
+    depth_valid as depth_valid,
+    sq_rel as sq_rel,
+)
+from .flops import cost_of as cost_of, flops_per_pixel as flops_per_pixel
+from .image import (
+    gaussian_taps as gaussian_taps,
+    masked_psnr as masked_psnr,
+    masked_ssim as masked_ssim,
+    mse_to_psnr as mse_to_psnr,
+    psnr as psnr,
+    ssim as ssim,
+    ssim_map as ssim_map,
+)
+
+__all__ = [
+    "abs_rel",
+    "cost_of",
+    "delta1",
+    "depth_l1",
+    "depth_rmse",
+    "depth_valid",
+    "flops_per_pixel",
+    "gaussian_taps",
+    "masked_psnr",
+    "masked_ssim",
+    "mse_to_psnr",
+    "psnr",
+    "sq_rel",
+    "ssim",
+    "ssim_map",
+]

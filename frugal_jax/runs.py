@@ -1,0 +1,189 @@
+"""Train, evaluate and render runs: the functions behind the CLI, for notebooks too.
+
+A run directory holds ``config.json`` (method, data and config), ``metrics.json``,
+``curve.csv``, ``renders/`` (PNG), ``depth/`` (EXR), ``checkpoints/`` and ``videos/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from . import cameras
+from .data import resolve_data
+from .io import CHECKPOINT_NAME, RunDir, load_latest, inspect_checkpoint, write_png, write_video
+from .io.rundir import read_json
+from .methods import get_method
+from .metrics import cost_of
+from .train.evaluate import evaluate_views, write_renders
+from .train.loop import fit
+
+
+def parse_overrides(config_cls, pairs) -> dict:
+    """``["key=value", ...]`` -> typed overrides of ``config_cls`` fields; unknown keys are refused."""
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    hints = typing.get_type_hints(config_cls)
+    out = {}
+    for pair in pairs or ():
+        if "=" not in pair:
+            raise ValueError(f"override {pair!r} is not key=value")
+        key, value = pair.split("=", 1)
+        if key not in fields:
+            raise ValueError(f"{config_cls.__name__} has no setting {key!r}; settings: {sorted(fields)}")
+        out[key] = _coerce(value, hints[key], key)
+    return out
+
+
+def _coerce(text: str, hint, key: str):
+    origin = typing.get_origin(hint)
+    try:
+        if hint is bool:
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(text)
+            return text.lower() in ("true", "1")
+        if origin is tuple:
+            elem = typing.get_args(hint)[0]
+            return tuple(elem(v) for v in text.split(",") if v.strip())
+        if hint in (int, float, str):
+            return hint(float(text)) if hint is int and "e" in text.lower() else hint(text)
+    except ValueError:
+        raise ValueError(f"setting {key}: cannot read {text!r} as {getattr(hint, '__name__', hint)}") from None
+    return text
+
+
+def model_size(params) -> tuple[int, int]:
+    """(number of parameters, bytes) of the array leaves of a field."""
+    leaves = jax.tree_util.tree_leaves(eqx.filter(params, eqx.is_inexact_array))
+    return int(sum(l.size for l in leaves)), int(sum(l.size * l.dtype.itemsize for l in leaves))
+
+
+def render_flops_per_pixel(run) -> float:
+    """XLA's FLOP count of one jitted render chunk (with the run's budgets) divided by its rays."""
+    from .render.volume import render_rays
+    n = run.cfg.eval_chunk
+    o = np.asarray(run.rays["origins"][:n])
+    d = np.asarray(run.rays["directions"][:n])
+    settings = run.settings
+    fn = lambda f, g, o, d: render_rays(f, g, o, d, jax.random.PRNGKey(0), settings, randomize=False)["rgb"]
+    return cost_of(fn, run.state.params, run.grid, o, d)["flops"] / n
+
+
+def final_metrics(run, rundir: RunDir, train_info: dict) -> dict:
+    """Evaluate every test view, write renders and depth, and return metrics.json's content."""
+    views = list(run.scene.test_ids)
+    ev = evaluate_views(run, views)
+    write_renders(rundir, views, ev["renders"])
+    n_params, n_bytes = model_size(run.state.params)
+    metrics = {"method": run.name, "psnr": ev["psnr"], "ssim": ev["ssim"], "depth_l1": ev["depth_l1"],
+               "train_seconds": train_info.get("train_seconds"), "steps": run.step,
+               "flops_per_pixel": render_flops_per_pixel(run), "samples_per_ray": ev["samples_per_ray"],
+               "color_evals_per_ray": ev["color_evals_per_ray"], "n_params": n_params, "model_bytes": n_bytes,
+               "per_view_psnr": ev["per_view_psnr"], "test_views": [int(v) for v in views]}
+    metrics.update({k: v for k, v in train_info.items() if k != "train_seconds"})
+    if ev["depth_l1"] is None:
+        metrics["depth_l1_note"] = "no ground-truth depth in this scene (or NDC scene)"
+    return metrics
+
+
+def _build(method: str, data: str, data_args: dict, config: dict):
+    config_cls, run_cls = get_method(method)
+    scene = resolve_data(data, **data_args)
+    config = {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}  # JSON lists -> tuples
+    return run_cls(config_cls.for_scene(scene, **config), scene)
+
+
+def train(method: str, data: str, out: str | Path, *, views: int | None = None, steps: int | None = None,
+          seed: int = 0, width: int = 100, height: int = 100, preset: str = "paper", overrides: dict | None = None,
+          resume: bool = False,
+          overwrite: bool = False, progress: bool = True, eval_every: int = 0, ckpt_every: int = 1000,
+          stop_after: int | None = None) -> dict:
+    """Train ``method`` on ``data`` (a folder or a built-in scene name) into run directory ``out``.
+
+    Returns:
+        the metrics written to ``metrics.json``.
+    """
+    request = {"steps": steps, "preset": preset, **dict(overrides or {}), "seed": seed}
+    data_args = {"views": views, "width": width, "height": height, "seed": seed}
+    if resume and (Path(out) / "config.json").is_file():
+        saved = read_json(Path(out) / "config.json")
+        if saved["method"] != method:
+            raise ValueError(f"{out}: holds a {saved['method']} run, not {method}")
+        data, data_args, request = saved["data"], saved["data_args"], saved["request"]
+    run = _build(method, data, data_args, request)
+    config = {"method": method, "data": str(data), "data_args": data_args, "request": request,
+              "config": dataclasses.asdict(run.cfg)}
+    rundir = RunDir.create(out, resume=resume, overwrite=overwrite, config=config)
+    info = fit(run, rundir, run.cfg.steps, eval_every=eval_every, ckpt_every=ckpt_every, progress=progress,
+               stop_after=stop_after)
+    metrics = final_metrics(run, rundir, info)
+    rundir.write_metrics(metrics)
+    return metrics
+
+
+def open_run(run_dir: str | Path):
+    """Rebuild a run from its directory and its newest good checkpoint. Returns (run, RunDir)."""
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{run_dir}: not a run directory (no config.json)")
+    saved = read_json(config_path)
+    run = _build(saved["method"], saved["data"], saved["data_args"], saved["request"])
+    folder = run_dir / "checkpoints"
+    header = inspect_checkpoint(folder / CHECKPOINT_NAME)
+    tree, _, meta = load_latest(folder, run.like_tree(header["meta"]))
+    run.restore(tree, meta)
+    return run, RunDir(run_dir, resumed=True)
+
+
+def evaluate(run_dir: str | Path) -> dict:
+    """Recompute a run's metrics from its checkpoint and rewrite metrics.json (training time kept)."""
+    run, rundir = open_run(run_dir)
+    old = read_json(rundir.path / "metrics.json") if (rundir.path / "metrics.json").is_file() else {}
+    keep = {k: old[k] for k in ("train_seconds", "train_density_overflow", "train_color_overflow") if k in old}
+    metrics = final_metrics(run, rundir, keep)
+    rundir.write_metrics(metrics)
+    return metrics
+
+
+def render(run_dir: str | Path, trajectory: str = "spiral", frames: int = 60, fps: int = 24) -> Path:
+    """Render a trajectory ("test": the test views; "spiral": around the training cameras) to PNGs and an mp4."""
+    run, rundir = open_run(run_dir)
+    scene = run.scene
+    if trajectory == "test":
+        images = [run.render_view(int(v))["rgb"] for v in scene.test_ids[:frames]]
+    elif trajectory == "spiral":
+        train = scene.c2w[scene.train_ids]
+        if scene.ndc:
+            poses = cameras.spiral_poses(train, scene.near, scene.far, n_frames=frames)
+        else:
+            radius = float(np.mean(np.linalg.norm(train[:, :3, 3], axis=-1)))
+            centre = train[:, :3, 3].mean(0)
+            up = -cameras.average_pose(train)[:3, 1]
+            poses = np.stack([cameras.look_at(p, np.zeros(3), up=up)
+                              for p in _orbit(radius, centre, frames, up)])
+        K = scene.intrinsics[scene.train_ids[0]]
+        images = [run.render_view(c2w=p, K=K)["rgb"] for p in poses]
+    else:
+        raise ValueError(f"unknown trajectory {trajectory!r}; use 'test' or 'spiral'")
+    for i, img in enumerate(images):
+        write_png(rundir.file("videos", trajectory, f"{i:04d}.png"), np.clip(img, 0, 1))
+    video = rundir.file("videos", f"{trajectory}.mp4")
+    write_video(video, [np.clip(img, 0, 1) for img in images], fps=fps)
+    return video
+
+
+def _orbit(radius: float, centre, frames: int, up):
+    """Camera centres on a circle of the given radius around ``up`` at the cameras' mean elevation."""
+    up = up / np.linalg.norm(up)
+    height = float(centre @ up)
+    a = np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    r = np.sqrt(max(radius ** 2 - height ** 2, 1e-6))
+    th = np.linspace(0, 2 * np.pi, frames, endpoint=False)
+    return [height * up + r * (np.cos(t) * a + np.sin(t) * b) for t in th]

@@ -1,0 +1,123 @@
+"""The training loop shared by every method: progress, curve, evaluation, checkpoints, resume.
+
+A *run* object (e.g. :class:`frugal_jax.methods.tensorf.TensoRFRun`) provides:
+``step`` (int), ``objective`` (dict of terms), ``train_step() -> logs``,
+``render_view(view) -> images``, ``checkpoint_tree()``, ``checkpoint_meta()``,
+``like_tree(meta)`` and ``restore(tree, meta)``. The loop owns time keeping,
+files and signals, so every method gets the same run directory.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..io import CHECKPOINT_NAME, CheckpointError, inspect_checkpoint, load_latest, previous_path, save_checkpoint
+from ..io.rundir import RunDir
+from .evaluate import evaluate_views
+
+STAT_COLUMNS = ("psnr", "density_evals", "color_evals", "density_overflow", "color_overflow")
+
+
+class _StopFlag:
+    """Turns SIGINT/SIGTERM into a flag checked between steps (so a checkpoint is written first)."""
+
+    def __init__(self):
+        self.signum = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not in the main thread
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+class Interrupted(RuntimeError):
+    """Training stopped by a signal after writing a checkpoint."""
+
+
+def curve_terms(run) -> list[str]:
+    """Curve columns between ``seconds`` and ``test_psnr``: total, each loss term, then render statistics."""
+    return ["loss", *run.objective.keys(), *STAT_COLUMNS]
+
+
+def try_resume(run, rundir: RunDir) -> float:
+    """Restore the newest good checkpoint of the run directory, if any; returns the seconds already trained."""
+    folder = rundir.path / "checkpoints"
+    ckpt = folder / CHECKPOINT_NAME
+    if not (ckpt.exists() or previous_path(ckpt).exists()):
+        return 0.0
+    try:
+        header = inspect_checkpoint(ckpt)
+    except (OSError, CheckpointError):  # the newest is missing or damaged: fall back to the previous one
+        header = inspect_checkpoint(previous_path(ckpt))
+    tree, step, meta = load_latest(folder, run.like_tree(header["meta"]))
+    run.restore(tree, meta)
+    return float(meta.get("train_seconds", 0.0))
+
+
+def save(run, rundir: RunDir, train_seconds: float) -> Path:
+    """Write the run's checkpoint atomically (the previous one is kept as the fallback)."""
+    meta = dict(run.checkpoint_meta(), train_seconds=train_seconds)
+    return save_checkpoint(rundir.file("checkpoints", CHECKPOINT_NAME), run.checkpoint_tree(), run.step, meta)
+
+
+def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int = 0, eval_views=None,
+        ckpt_every: int = 1000, progress: bool = True, stop_after: int | None = None) -> dict:
+    """Train ``run`` to ``steps`` steps, logging into ``rundir``.
+
+    Args:
+        run: the method's run object. rundir: the RunDir (resumed if it holds a checkpoint).
+        steps: total steps. log_every: curve row interval. eval_every: test-PSNR interval (0: only at the end).
+        eval_views: views for the periodic test PSNR (default: up to 3 test views).
+        ckpt_every: checkpoint interval (also written at the end and on SIGINT/SIGTERM).
+        progress: show a tqdm bar with loss and PSNR. stop_after: stop (with a checkpoint) after
+            this step, as an interruption would (for tests).
+
+    Returns:
+        dict with train_seconds and the counts of samples dropped by the budgets.
+    """
+    train_seconds = try_resume(run, rundir) if rundir.resumed else 0.0
+    start = run.step
+    views = list(run.scene.test_ids[:3]) if eval_views is None else list(eval_views)
+    dropped = {"density_overflow": 0.0, "color_overflow": 0.0}
+    bar = tqdm(total=steps, initial=start, disable=not progress, desc=run.name, dynamic_ncols=True)
+    with rundir.curve(curve_terms(run), resume_step=start if rundir.resumed else None) as curve, _StopFlag() as flag:
+        while run.step < steps:
+            t0 = time.perf_counter()
+            logs = run.train_step()
+            train_seconds += time.perf_counter() - t0
+            step = run.step
+            for k in dropped:
+                dropped[k] += logs[k]
+            test_psnr = None
+            if eval_every and step % eval_every == 0 and step < steps:
+                test_psnr = evaluate_views(run, views)["psnr"]
+            if step % log_every == 0 or step == steps or test_psnr is not None:
+                row = {k: logs[k] for k in curve.header if k in logs}
+                curve.write(step, seconds=round(train_seconds, 4), test_psnr=test_psnr, **row)
+                bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs['psnr']:.2f}")
+            bar.update(1)
+            interrupted = flag.signum is not None or (stop_after is not None and step >= stop_after)
+            if step % ckpt_every == 0 or step == steps or interrupted:
+                save(run, rundir, train_seconds)
+            if interrupted:
+                bar.close()
+                raise Interrupted(f"stopped at step {step}; checkpoint in {rundir.path / 'checkpoints'}; "
+                                  "continue with --resume")
+    bar.close()
+    return {"train_seconds": train_seconds, **{f"train_{k}": v for k, v in dropped.items()}}
