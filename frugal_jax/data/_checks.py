@@ -16,6 +16,8 @@ from .errors import SceneFormatError
 
 ROTATION_TOL = 1e-3
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+#: Optional ground-truth mesh next to a scene's files (written by the synthetic writers), in the file's frame.
+GT_MESH_NAME = "gt_mesh.ply"
 
 
 # ----------------------------------------------------------------------------- files
@@ -99,6 +101,38 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
 def list_images(folder: Path, suffixes=IMAGE_SUFFIXES) -> list[Path]:
     """Image files in ``folder`` (non-recursive), sorted by name; case-insensitive suffix match."""
     return sorted(p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in suffixes)
+
+
+def read_gt_mesh(root: Path, file_to_scene: np.ndarray | None = None):
+    """Load ``root/gt_mesh.ply`` (if present) into the loaded scene's world frame.
+
+    Args:
+        root: scene folder.
+        file_to_scene: (4, 4) similarity taking points of the file's world frame to the
+            loaded scene's frame (LLFF's scale and recentring, DTU's inverse scale_mat);
+            None for the identity.
+
+    Returns:
+        a ``trimesh.Trimesh`` (vertices in the order of the file, unprocessed), or None
+        when the folder has no ``gt_mesh.ply``.
+    """
+    import trimesh
+
+    path = Path(root) / GT_MESH_NAME
+    if not path.exists():
+        return None
+    require_file(path, "mesh file")
+    try:
+        mesh = trimesh.load(str(path), file_type="ply", force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001 - trimesh's PLY reader raises ValueError, IndexError, KeyError, ...
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise SceneFormatError(path, f"cannot be read as a PLY mesh ({type(e).__name__}: {first})") from e
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise SceneFormatError(path, "holds no triangles")
+    check_finite(np.asarray(mesh.vertices), path, "vertex array")
+    if file_to_scene is not None:
+        mesh.apply_transform(np.asarray(file_to_scene, dtype=np.float64))
+    return mesh
 
 
 # ----------------------------------------------------------------------------- images

@@ -9,7 +9,8 @@ OpenGL axes; they are converted to OpenCV axes (:func:`cameras.opengl_to_opencv`
 Intrinsics: ``fx = fy = 0.5 W / tan(0.5 camera_angle_x)``, ``cx = W / 2``,
 ``cy = H / 2`` (``camera_angle_y``, when present, sets ``fy``). Bounds follow
 TensoRF's Blender defaults: near 2, far 6, box [-1.5, 1.5]^3. An optional
-``<file_path>_depth.exr`` next to an image is read as ray-distance depth.
+``<file_path>_depth.exr`` next to an image is read as ray-distance depth, and an
+optional ``gt_mesh.ply`` in the folder into ``meta["mesh"]``.
 """
 
 from __future__ import annotations
@@ -193,11 +194,14 @@ def load_blender(root, *, views=None, downsample=None, white_background: bool = 
 
     images, masks, depth, had_alpha, size = _read_images(frames, white_background, k)
     c2w = cameras.opengl_to_opencv(np.stack([f.c2w_gl for f in frames]))
+    meta = {"files": [os.path.relpath(f.image, root) for f in frames], "downsample": k,
+            "splits": {s: split_ids[s] for s in SPLITS}}
+    mesh = ck.read_gt_mesh(root)  # the file's frame is the loaded frame
+    if mesh is not None:
+        meta["mesh"] = mesh
     return Scene(
         images=images, intrinsics=_intrinsics(frames, size, k), c2w=c2w, near=NEAR, far=FAR,
         train_ids=train, val_ids=split_ids["val"], test_ids=test, bbox=BBOX.copy(), masks=masks, depth=depth,
         background=(np.full(3, 1.0 if white_background else 0.0, np.float32) if had_alpha else None),
-        ndc=False, name=root.resolve().name, fmt="blender", path=root,
-        meta={"files": [os.path.relpath(f.image, root) for f in frames], "downsample": k,
-              "splits": {s: split_ids[s] for s in SPLITS}},
+        ndc=False, name=root.resolve().name, fmt="blender", path=root, meta=meta,
     )

@@ -7,7 +7,9 @@ the normalised frame, where the object lies inside the unit sphere, to the
 world). ``P = (world_mat_i @ scale_mat_i)[:3, :4]`` projects normalised points;
 it is decomposed (RQ) into K, R, t and the camera is placed at C = -R^T t. The
 loaded scene lives in the normalised frame: box [-1, 1]^3, near/far from the
-camera-centre distances (|C| - 1 clipped at 0.05, |C| + 1).
+camera-centre distances (|C| - 1 clipped at 0.05, |C| + 1). An optional
+``gt_mesh.ply`` (world coordinates) is loaded into ``meta["mesh"]`` in the
+normalised frame, mapped by ``inv(scale_mat_0)``.
 """
 
 from __future__ import annotations
@@ -164,12 +166,15 @@ def load_dtu(root, *, views=None, downsample=None, white_background: bool = True
     images, had_alpha, size = _read_images(files, white_background, k)
     masks = None if mask_files is None else _read_masks(mask_files, size, files[0], k)
     dist = np.linalg.norm(c2w[:, :3, 3], axis=-1)
+    meta = {"scale_mat": scale, "world_mat": world, "max_skew": skew, "downsample": k,
+            "files": [str(f.relative_to(root)) for f in files]}
+    mesh = ck.read_gt_mesh(root, np.linalg.inv(scale[0]))  # world -> normalised frame, as IDR uses scale_mat_0
+    if mesh is not None:
+        meta["mesh"] = mesh
     return Scene(
         images=images, intrinsics=ck.scale_intrinsics(K, 1.0 / k, 1.0 / k), c2w=c2w,
         near=max(float(dist.min()) - 1.0, MIN_NEAR), far=float(dist.max()) + 1.0,
         train_ids=train, val_ids=test.copy(), test_ids=test, bbox=BBOX.copy(), masks=masks,
         background=np.full(3, 1.0 if white_background else 0.0, np.float32) if had_alpha else None,
-        ndc=False, name=root.resolve().name, fmt="dtu", path=root,
-        meta={"scale_mat": scale, "world_mat": world, "max_skew": skew, "downsample": k,
-              "files": [str(f.relative_to(root)) for f in files]},
+        ndc=False, name=root.resolve().name, fmt="dtu", path=root, meta=meta,
     )

@@ -21,7 +21,9 @@ Conventions chosen here (the order of the steps matters, see :func:`normalise_po
 ``meta["scale"]`` and ``meta["recenter"]`` (4x4) undo it: a world point X of
 the loaded scene is ``(inv(recenter) @ [X, 1])[:3] / scale`` in the file's
 coordinates, and a loaded c2w maps back as ``inv(recenter) @ c2w`` with its
-translation divided by ``scale`` (axes stay OpenCV).
+translation divided by ``scale`` (axes stay OpenCV). An optional ``gt_mesh.ply``
+(file coordinates) is loaded into ``meta["mesh"]`` mapped the other way,
+``recenter @ diag(scale, scale, scale, 1)``, so it lines up with the loaded cameras.
 
 Bounds: ``near = 0.9 * min bound`` and ``far = max bound`` (scaled). They are
 z-depths; for NDC they are informational (the renderer works in the NDC box,
@@ -185,11 +187,13 @@ def load_llff(root, *, views=None, downsample=None, ndc=None, test_every: int = 
     if not ndc:
         far *= corner_stretch(K, hw)
     bbox = NDC_BBOX.copy() if ndc else frustum_box(K, c2w, hw, near, far)
+    meta = {"scale": scale, "recenter": recenter, "bounds": bounds, "ndc_near": NDC_NEAR,
+            "files": [str(f.relative_to(root)) for f in files], "downsample": k, "image_folder": folder.name}
+    mesh = ck.read_gt_mesh(root, recenter @ np.diag([scale, scale, scale, 1.0]))
+    if mesh is not None:
+        meta["mesh"] = mesh
     return Scene(
         images=images, intrinsics=K, c2w=c2w, near=near, far=far, train_ids=train, val_ids=test.copy(),
         test_ids=test, bbox=bbox, masks=masks, background=None if masks is None else np.ones(3, np.float32),
-        ndc=ndc, name=root.resolve().name, fmt="llff", path=root,
-        meta={"scale": scale, "recenter": recenter, "bounds": bounds, "ndc_near": NDC_NEAR,
-              "files": [str(f.relative_to(root)) for f in files], "downsample": k,
-              "image_folder": folder.name},
+        ndc=ndc, name=root.resolve().name, fmt="llff", path=root, meta=meta,
     )

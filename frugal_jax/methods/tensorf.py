@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import equinox as eqx
 import jax
@@ -101,13 +102,15 @@ def fast_preset(scene: Scene, steps: int) -> dict:
 
     The final grid has ~1.25 voxels per image pixel across the box (TensoRF's 300^3 is
     sized for 800-pixel images), starts at 32^3, grows at 10/20/30 % of the run;
-    the alpha mask prunes at 10 % and 30 % with threshold 1e-3 (TensoRF: 1e-4 at 2000
-    and 4000 of 30000 steps); samples every voxel (step_ratio 1) on 2048-ray batches.
+    the alpha mask prunes at 20 % and 40 % of the run but not before step 50, when the
+    density has formed, with threshold 1e-3 (TensoRF: 1e-4 at 2000 and 4000 of 30000
+    steps); samples every voxel (step_ratio 1) on 2048-ray batches.
     """
     side = int(round(1.25 * max(scene.width, scene.height)))
-    at = lambda *fractions: tuple(max(1, int(round(f * steps))) for f in fractions)
-    return {"n_voxel_init": 32 ** 3, "n_voxel_final": side ** 3, "upsample_steps": at(0.1, 0.2, 0.3),
-            "alpha_mask_steps": at(0.1, 0.3), "alpha_mask_threshold": 1e-3, "step_ratio": 1.0, "batch_rays": 2048}
+    at = lambda *fractions, first=1: tuple(max(first, int(round(f * steps))) for f in fractions)
+    return {"n_voxel_init": min(32 ** 3, side ** 3), "n_voxel_final": side ** 3, "upsample_steps": at(0.1, 0.2, 0.3),
+            "alpha_mask_steps": tuple(sorted(set(at(0.2, 0.4, first=50)))), "alpha_mask_threshold": 1e-3,
+            "step_ratio": 1.0, "batch_rays": 2048}
 
 
 def build_field(cfg: TensoRFConfig, aabb, key, reso=None) -> TensoRFVM:
@@ -247,6 +250,7 @@ class TensoRFRun:
         k_field, k_state = jax.random.split(key)
         field = build_field(cfg, scene.bbox, k_field)
         self.grid = None
+        self.skipped_masks = 0
         self.density_budget = math.inf
         self.color_budget = math.inf
         self._install(field, step=0, key=k_state)
@@ -273,6 +277,11 @@ class TensoRFRun:
         self._train_step = make_train_step(batch_loss, self.optimizer)
         self._refresh_settings()
 
+    @property
+    def sample_step(self) -> float:
+        """Distance between samples along a ray (the NDC bin width for NDC scenes)."""
+        return self.settings.step if self.settings.sampling == "box" else 1.0 / self.settings.n_samples
+
     def _refresh_settings(self):
         self.settings = render_settings(self.cfg, self.state.params, self.scene, self.density_budget,
                                         self.color_budget)
@@ -293,12 +302,17 @@ class TensoRFRun:
     def update_alpha_mask(self, shrink: bool):
         """Recompute the occupancy grid; on the first update also shrink the box to the occupied region."""
         field = self.state.params
-        self.grid = alpha_grid(field, self.settings.step if self.settings.sampling == "box" else 1.0 / self.settings.n_samples,
-                               self.cfg.alpha_mask_threshold)
+        grid = alpha_grid(field, self.sample_step, self.cfg.alpha_mask_threshold)
+        if not bool(jnp.any(grid.mask)):
+            warnings.warn(f"step {self.step}: the alpha mask would remove every sample (no density above "
+                          f"{self.cfg.alpha_mask_threshold} yet); keeping the previous mask", stacklevel=2)
+            self.skipped_masks += 1
+            return
+        self.grid = grid
         if shrink and not self.scene.ndc:
             new_aabb = np.asarray(occupied_bounds(self.grid))
             self._install(field.shrink(new_aabb), self.step, self.state.key, opt_state=None)
-            self.grid = alpha_grid(self.state.params, self.settings.step, self.cfg.alpha_mask_threshold)
+            self.grid = alpha_grid(self.state.params, self.sample_step, self.cfg.alpha_mask_threshold)
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
         self._set_budgets()
 
@@ -355,7 +369,7 @@ class TensoRFRun:
                 "grid": None if self.grid is None else {"shape": list(self.grid.mask.shape),
                                                         "aabb": np.asarray(self.grid.aabb).tolist()},
                 "density_budget": self.density_budget, "color_budget": self.color_budget,
-                "decay_offset": self.decay_offset}
+                "decay_offset": self.decay_offset, "skipped_masks": self.skipped_masks}
 
     def checkpoint_tree(self):
         return {"state": self.state, "grid": self.grid}
@@ -373,7 +387,7 @@ class TensoRFRun:
         """Adopt a loaded checkpoint."""
         state = tree["state"]
         self.density_budget, self.color_budget = meta["density_budget"], meta["color_budget"]
-        self.decay_offset = meta["decay_offset"]
+        self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
         self._install(state.params, int(state.step), state.key, opt_state=state.opt_state)
         self.state = state
         self.grid = tree["grid"]

@@ -8,6 +8,10 @@
   near, far] with per-view z-depth bounds, ``images/imageNNN.png`` and ``images_4/`` (4x area-averaged).
 * ``dtu``: ``cameras.npz`` (``world_mat_i`` = [K [R|t]; 0 0 0 1], ``scale_mat_i`` = unit sphere ->
   world), ``image/NNNNNN.png`` (RGB composited on black) and ``mask/NNN.png`` (0 / 255).
+
+Every format also gets ``gt_mesh.ply`` (float32 vertices, in the scene's world frame, which is the
+file's frame in all three formats) when ``scene.meta["mesh"]`` is set; the loaders read it back into
+their own frames. PNGs and EXRs go through :mod:`frugal_jax.io`.
 """
 
 from __future__ import annotations
@@ -18,31 +22,37 @@ from pathlib import Path
 import numpy as np
 
 from ... import cameras
+from ...io import write_exr, write_png
+from .._checks import GT_MESH_NAME
 
 WRITER_FORMATS = ("blender", "llff", "dtu")
 LLFF_FACTOR = 4
 
 
-def _uint8(x) -> np.ndarray:
-    """[0, 1] floats -> uint8 by rounding."""
-    return np.round(np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
 def _write_png(path: Path, img) -> None:
-    import imageio.v3 as iio
-
+    """:func:`frugal_jax.io.write_png`, creating the folder first."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, _uint8(img))
+    write_png(path, img)
 
 
-def _write_exr(path: Path, channels: dict) -> None:
-    """Write float32 channels {name: (H, W) or "RGB": (H, W, 3)} to a ZIP-compressed scanline EXR."""
-    import OpenEXR
-
+def _write_exr(path: Path, arr) -> None:
+    """:func:`frugal_jax.io.write_exr` ((H, W) -> channel "Y", (H, W, 3) -> "R", "G", "B"), creating the folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
-    OpenEXR.File(header, data).write(str(path))
+    write_exr(path, arr)
+
+
+def write_gt_mesh(scene, out_dir: Path) -> Path | None:
+    """Save ``scene.meta["mesh"]`` (a trimesh, world frame of the scene) as ``out_dir/gt_mesh.ply``.
+
+    Returns:
+        the file written, or None when the scene has no GT mesh.
+    """
+    mesh = scene.meta.get("mesh") if isinstance(scene.meta, dict) else None
+    if mesh is None:
+        return None
+    path = Path(out_dir) / GT_MESH_NAME
+    mesh.export(path, file_type="ply")
+    return path
 
 
 def scene_alpha(scene) -> np.ndarray:
@@ -105,11 +115,12 @@ def write_blender(scene, out_dir: Path) -> Path:
             base = out_dir / split / f"r_{j}"
             _write_png(base.with_name(base.name + ".png"), rgba[i])
             if scene.depth is not None:
-                _write_exr(base.with_name(base.name + "_depth.exr"), {"Y": scene.depth[i]})
+                _write_exr(base.with_name(base.name + "_depth.exr"), scene.depth[i])
             if normals is not None:
-                _write_exr(base.with_name(base.name + "_normal.exr"), {"RGB": normals[i]})
+                _write_exr(base.with_name(base.name + "_normal.exr"), normals[i])
         doc = {"camera_angle_x": angle_x, "frames": frames}
         (out_dir / f"transforms_{split}.json").write_text(json.dumps(doc, indent=2))
+    write_gt_mesh(scene, out_dir)
     return out_dir
 
 
@@ -164,6 +175,7 @@ def write_llff(scene, out_dir: Path) -> Path:
         name = f"image{i:0{digits}d}.png"
         _write_png(out_dir / "images" / name, img)
         _write_png(out_dir / f"images_{LLFF_FACTOR}" / name, downsample_area(img, LLFF_FACTOR))
+    write_gt_mesh(scene, out_dir)
     return out_dir
 
 
@@ -203,6 +215,7 @@ def write_dtu(scene, out_dir: Path) -> Path:
     for i in range(scene.n_views):
         _write_png(out_dir / "image" / f"{i:06d}.png", rgb[i])
         _write_png(out_dir / "mask" / f"{i:03d}.png", masks[i].astype(np.float64))
+    write_gt_mesh(scene, out_dir)
     return out_dir
 
 
