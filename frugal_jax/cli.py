@@ -65,6 +65,47 @@ def _summary(metrics: dict) -> str:
     return json.dumps({k: metrics.get(k) for k in keys}, indent=1)
 
 
+def _check_folder_target(out: Path, error=ValueError) -> None:
+    """Refuse an output folder that cannot be created: it, or its nearest existing ancestor, is a file."""
+    if out.exists():
+        if not out.is_dir():
+            raise error(f"{out}: exists and is not a folder")
+        return
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise error(f"cannot create folder {out}: {parent} is a file, not a folder")
+            return
+
+
+def _check_run_out(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse a train ``--out`` early, before any data is loaded, in the CLI's words.
+
+    Mirrors :meth:`frugal_jax.io.RunDir.create` (which still checks again): a folder with
+    files but no run is never used; one with a run needs --resume or --overwrite.
+    """
+    from .io import RunDirError
+    from .io.rundir import RUN_MARKER
+
+    if resume and overwrite:
+        raise RunDirError(f"{out}: choose --resume or --overwrite, not both")
+    _check_folder_target(out, RunDirError)
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not ((out / RUN_MARKER).is_file() or (out / "config.json").is_file()):
+        raise RunDirError(f"{out}: folder holds files but no run ({RUN_MARKER} / config.json); refusing to use it")
+    if not (resume or overwrite):
+        raise RunDirError(f"{out}: already holds a run; pass --resume to continue it or --overwrite to replace it")
+
+
+def _os_error_message(err: OSError) -> str:
+    """One line naming the path of a failed file operation (``err.filename``) and why."""
+    if err.filename is None or err.strerror is None:
+        return str(err)
+    where = f"{err.filename} -> {err.filename2}" if err.filename2 else f"{err.filename}"
+    return f"{where}: {err.strerror.lower()}"
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit status (errors are printed as one line, status 2)."""
     args = _parser().parse_args(argv)
@@ -78,9 +119,11 @@ def main(argv=None) -> int:
             from .methods import get_method
             config_cls, _ = get_method(args.method)
             out = args.out or f"runs/{args.method}-{Path(args.data).name}"
+            overrides = runs.parse_overrides(config_cls, args.set)
+            _check_run_out(Path(out), args.resume, args.overwrite)
             metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
                                  width=args.width, height=args.height, preset=args.preset,
-                                 overrides=runs.parse_overrides(config_cls, args.set), resume=args.resume,
+                                 overrides=overrides, resume=args.resume,
                                  overwrite=args.overwrite, progress=not args.no_progress,
                                  eval_every=args.eval_every, ckpt_every=args.ckpt_every)
             print(_summary(metrics))
@@ -91,14 +134,18 @@ def main(argv=None) -> int:
             print(f"wrote {runs.render(args.run, args.trajectory, args.frames)}")
         elif args.command == "make-scene":
             from .data.synthetic import make_scene, write_scene
+            _check_folder_target(Path(args.out))
             kwargs = {} if args.views is None else {"views": args.views}
             scene = make_scene(args.scene, width=args.width, height=args.height, seed=args.seed, **kwargs)
             print(f"wrote {write_scene(scene, args.format, args.out)}")
     except Interrupted as err:
         print(f"frugal-jax: {err}", file=sys.stderr)
         return 130
-    except (SceneFormatError, CheckpointError, RunDirError, ValueError, FileNotFoundError, KeyError) as err:
+    except (SceneFormatError, CheckpointError, RunDirError, ValueError, KeyError) as err:
         print(f"frugal-jax: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # unwritable or missing paths, a file where a folder should be, a full disk, ...
+        print(f"frugal-jax: error: {_os_error_message(err)}", file=sys.stderr)
         return 2
     return 0
 

@@ -229,6 +229,11 @@ def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262
     return OccupancyGrid(mask=mask, aabb=field.aabb)
 
 
+def _finite_or_none(x: float):
+    """JSON has no infinity: an unlimited budget is stored as None."""
+    return None if math.isinf(x) else x
+
+
 class TensoRFRun:
     """A TensoRF training run on a scene: a TrainState plus the schedule's mutable parts.
 
@@ -368,7 +373,8 @@ class TensoRFRun:
         return {"aabb": np.asarray(f.aabb).tolist(), "reso": f.resolution.tolist(),
                 "grid": None if self.grid is None else {"shape": list(self.grid.mask.shape),
                                                         "aabb": np.asarray(self.grid.aabb).tolist()},
-                "density_budget": self.density_budget, "color_budget": self.color_budget,
+                "density_budget": _finite_or_none(self.density_budget),
+                "color_budget": _finite_or_none(self.color_budget),
                 "decay_offset": self.decay_offset, "skipped_masks": self.skipped_masks}
 
     def checkpoint_tree(self):
@@ -386,7 +392,8 @@ class TensoRFRun:
     def restore(self, tree, meta: dict):
         """Adopt a loaded checkpoint."""
         state = tree["state"]
-        self.density_budget, self.color_budget = meta["density_budget"], meta["color_budget"]
+        self.density_budget = math.inf if meta["density_budget"] is None else meta["density_budget"]
+        self.color_budget = math.inf if meta["color_budget"] is None else meta["color_budget"]
         self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
         self._install(state.params, int(state.step), state.key, opt_state=state.opt_state)
         self.state = state

@@ -10,7 +10,10 @@ def ray_aabb(origin, direction, aabb):
     """Entry and exit distances (t_in, t_out) of a ray and a box; t_in > t_out means a miss.
 
     Zero direction components are nudged to 1e-9 as TensoRF does, so no division by zero.
+    The distances carry no gradient: samples move with the ray at fixed t, and the
+    1/d^2 derivative of a nudged component would overflow.
     """
+    origin, direction = jax.lax.stop_gradient(origin), jax.lax.stop_gradient(direction)
     d = jnp.where(jnp.abs(direction) < 1e-9, jnp.where(direction < 0, -1e-9, 1e-9), direction)
     ta = (aabb[0] - origin) / d
     tb = (aabb[1] - origin) / d

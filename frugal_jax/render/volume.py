@@ -13,7 +13,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ..math import safe_normalize
+from ..math import safe_norm, safe_normalize
 from .compositing import alpha_weights, composite
 from .occupancy import compact, evaluate_compacted
 from .sampling import march_box, ray_jitter, stratified
@@ -65,7 +65,7 @@ def sample_rays(origins, directions, aabb, settings: RenderSettings, key, random
         valid = jnp.ones_like(t, dtype=bool)
     else:
         raise ValueError(f"unknown sampling {settings.sampling!r}; use 'box' or 'stratified'")
-    deltas = deltas * jnp.linalg.norm(directions, axis=-1, keepdims=True)
+    deltas = deltas * safe_norm(directions, axis=-1, keepdims=True)
     return t, deltas, valid
 
 
