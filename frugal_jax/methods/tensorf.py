@@ -258,6 +258,7 @@ class TensoRFRun:
         self.skipped_masks = 0
         self.density_budget = math.inf
         self.color_budget = math.inf
+        self.objective = build_objective(cfg, self.l1_weight(0))  # users may add terms; events only reweight
         self._install(field, step=0, key=k_state)
 
     # -- schedule ---------------------------------------------------------------------------
@@ -271,14 +272,13 @@ class TensoRFRun:
         return self.cfg.l1_initial if step < first else self.cfg.l1_rest
 
     def _install(self, field, step: int, key, opt_state=None):
-        """Set the field, rebuild optimiser, objective, settings and the jitted step around it."""
+        """Set the field; rebuild the optimiser, the render settings and the jitted step around it."""
         cfg = self.cfg
         if opt_state is None:  # a new optimiser: its decay restarts here unless lr_upsample_reset is off
             self.decay_offset = 0 if cfg.lr_upsample_reset else step
         self.optimizer = build_optimizer(cfg, field, cfg.steps, self.decay_offset)
         state = init_state(field, self.optimizer, key, step)
         self.state = state if opt_state is None else TrainState(field, opt_state, state.step, key)
-        self.objective = build_objective(cfg, self.l1_weight(step))
         self._train_step = make_train_step(batch_loss, self.optimizer)
         self._refresh_settings()
 
@@ -397,5 +397,6 @@ class TensoRFRun:
         self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
         self._install(state.params, int(state.step), state.key, opt_state=state.opt_state)
         self.state = state
+        self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
         self.grid = tree["grid"]
         self._refresh_settings()
