@@ -1,8 +1,8 @@
 """frugal_jax: few-view scene reconstruction in JAX.
 
 Subpackages are re-exported explicitly: ``cameras``, ``data``, ``fields``, ``render``,
-``losses``, ``train``, ``methods``, ``metrics``, ``io`` and ``runs`` (train / evaluate /
-render a run directory).
+``losses``, ``train``, ``methods``, ``metrics``, ``io``, ``wavelets`` (2-D DWT/IDWT) and
+``runs`` (train / evaluate / render a run directory).
 """
 
 from . import cameras as cameras
@@ -16,9 +16,10 @@ from . import metrics as metrics
 from . import render as render
 from . import runs as runs
 from . import train as train
+from . import wavelets as wavelets
 from .data import Scene as Scene, load_scene as load_scene
 
 __version__ = "0.1.0"
 
-__all__ = ["cameras", "data", "fields", "io", "losses", "math", "methods", "metrics", "render", "runs", "train",
+__all__ = ["cameras", "data", "fields", "io", "losses", "math", "methods", "metrics", "render", "runs", "train", "wavelets",
            "Scene", "load_scene", "__version__"]
