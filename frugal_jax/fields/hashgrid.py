@@ -9,7 +9,7 @@ Rules (shared by every function here):
 - World points map to ``[0, 1]^3`` through the box ``aabb`` and are **clamped** to
   it: a point outside gets the encoding of the nearest point on the box surface,
   and its gradient with respect to the point is zero (values and gradients stay
-  finite for any finite input).
+  finite for any finite input; infinities clamp too, NaN gives NaN).
 - Level ``l`` has the Instant-NGP scale ``s_l = N_min * b^l - 1`` (rounded to
   float32) and the vertex position ``p = x * s_l + 1/2`` per axis; the corners are
   ``floor(p)`` and ``floor(p) + 1`` with weights ``1 - frac(p)`` and ``frac(p)``.
@@ -139,10 +139,12 @@ def corner_indices_and_weights(x01: Float[Array, "P 3"], scales: np.ndarray, res
     pos = x01[None] * jnp.asarray(scales, x01.dtype)[:, None, None] + 0.5          # (L, P, 3)
     lower = jnp.floor(pos)
     frac = pos - lower
-    offsets = jnp.asarray(_CORNER_OFFSETS)
-    coords = lower.astype(jnp.uint32)[:, :, None, :] + offsets                      # (L, P, 8, 3)
-    per_axis = jnp.where(offsets.astype(bool), frac[:, :, None, :], 1.0 - frac[:, :, None, :])
-    weights = per_axis[..., 0] * per_axis[..., 1] * per_axis[..., 2]               # (L, P, 8)
+    coords = lower.astype(jnp.uint32)[:, :, None, :] + jnp.asarray(_CORNER_OFFSETS)  # (L, P, 8, 3)
+    # Corner c = x + 2 y + 4 z (bits as in _CORNER_OFFSETS) weighs prod_d (f_d if bit d else 1 - f_d).
+    # Written per corner so XLA fuses weights and their derivatives into elementwise loops.
+    per_axis = [(1.0 - frac[..., d], frac[..., d]) for d in range(3)]
+    weights = jnp.stack([per_axis[0][c & 1] * per_axis[1][(c >> 1) & 1] * per_axis[2][(c >> 2) & 1]
+                         for c in range(8)], -1)                                     # (L, P, 8)
 
     dense = np.asarray(dense, dtype=bool)
     n_vertices = (np.asarray(resolutions) + 1).astype(np.uint32)[:, None, None]
@@ -242,9 +244,11 @@ class HashGrid(eqx.Module):
         rows, weights = self.corners(x.reshape(-1, 3))
         L, T, F = self.table.shape
         flat_rows = rows + (np.arange(L, dtype=np.int32) * T)[:, None, None]             # (L, P, 8)
-        # Rows are in bounds by construction (see level_resolutions), so skip the checks.
-        feats = self.table.reshape(L * T, F).at[flat_rows].get(mode="promise_in_bounds")  # (L, P, 8, F)
-        out = jnp.einsum("lpc,lpcf->lpf", weights.astype(feats.dtype), feats)            # (L, P, F)
+        # Rows are in bounds by construction (see level_resolutions); "clip" only guards memory
+        # against NaN points (whose garbage rows are clamped; their NaN weights still give NaN).
+        feats = self.table.reshape(L * T, F).at[flat_rows].get(mode="clip")               # (L, P, 8, F)
+        weights = weights.astype(feats.dtype)
+        out = sum(weights[..., c, None] * feats[..., c, :] for c in range(8))             # (L, P, F)
         if active_levels is not None:
             out = out * level_mask(L, active_levels, out.dtype)[:, None, None]
         return jnp.moveaxis(out, 0, -2).reshape(*batch, L * F)

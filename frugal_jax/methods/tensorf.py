@@ -201,7 +201,7 @@ def render_image_rays(field, grid, origins, directions, settings: RenderSettings
     pad = (-m) % chunk
     o = jnp.asarray(np.concatenate([origins, np.repeat(origins[-1:], pad, 0)]))
     d = jnp.asarray(np.concatenate([directions, np.repeat(directions[-1:], pad, 0)]))
-    parts, evals = [], {"density_evals": 0, "color_evals": 0}
+    parts = []
     for start in range(0, m + pad, chunk):
         s = settings
         while True:
@@ -210,11 +210,12 @@ def render_image_rays(field, grid, origins, directions, settings: RenderSettings
                 break
             s = dataclasses.replace(s, density_budget=min(2 * s.density_budget, s.n_samples),
                                     color_budget=min(2 * s.color_budget, s.n_samples))
-        parts.append({k: np.asarray(out[k]) for k in ("rgb", "depth", "opacity")})
-        for k in evals:
-            evals[k] += int(out[k])
-    result = {k: np.concatenate([p[k] for p in parts])[:m] for k in ("rgb", "depth", "opacity")}
-    result.update(evals)
+        parts.append({k: np.asarray(out[k]) for k in ("rgb", "depth", "opacity", "ray_density_samples",
+                                                       "ray_color_samples")})
+    result = {k: np.concatenate([p[k] for p in parts])[:m] for k in parts[0]}
+    # counted on the real rays only (the padding of the last chunk is not part of the image)
+    result["density_evals"] = int(result.pop("ray_density_samples").sum())
+    result["color_evals"] = int(result.pop("ray_color_samples").sum())
     return result
 
 

@@ -79,8 +79,9 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
         key: PRNG key for the sample jitter. settings: RenderSettings. randomize: jitter samples.
 
     Returns:
-        dict with rgb (B, 3), depth (B,), opacity (B,), weights (B, N), t (B, N), and
-        statistics: density_evals, color_evals (evaluated counts), density_overflow,
+        dict with rgb (B, 3), depth (B,), opacity (B,), weights (B, N), t (B, N), the
+        per-ray sample counts ray_density_samples and ray_color_samples (B,) (before any
+        budget truncation), and statistics: density_evals, color_evals (evaluated counts), density_overflow,
         color_overflow (samples that did not fit the budgets), occupied (samples
         passing empty-space skipping).
     """
@@ -98,11 +99,13 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
 
     view = safe_normalize(directions)
     flat_dirs = jnp.broadcast_to(view[:, None, :], points.shape).reshape(-1, 3)
-    shade = compact(weights.reshape(-1) > settings.weight_threshold, settings.budget(settings.color_budget, B))
+    shade_mask = weights > settings.weight_threshold
+    shade = compact(shade_mask.reshape(-1), settings.budget(settings.color_budget, B))
     rgb = evaluate_compacted(field.rgb, shade, B * N, flat_pts, flat_dirs).reshape(B, N, 3)
 
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, settings.background)
-    out.update(weights=weights, t=t, occupied=dens.count, density_evals=jnp.minimum(dens.count, dens.valid.size),
+    out.update(weights=weights, t=t, occupied=dens.count,
+               ray_density_samples=keep.reshape(B, N).sum(-1), ray_color_samples=shade_mask.sum(-1), density_evals=jnp.minimum(dens.count, dens.valid.size),
                color_evals=jnp.minimum(shade.count, shade.valid.size),
                density_overflow=dens.overflow, color_overflow=shade.overflow)
     return out

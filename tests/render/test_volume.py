@@ -109,3 +109,16 @@ def test_stratified_ndc_sampling_covers_near_to_far():
     out = render(field, None, o, d, jax.random.PRNGKey(0), s, False)
     # hits z = -0.25 at t' = 0.375; the bin width limits the accuracy
     assert float(out["depth"][0]) == pytest.approx(0.375, abs=1.0 / 64)
+
+
+def test_chunked_image_render_counts_only_real_rays():
+    from frugal_jax.methods.tensorf import render_image_rays
+
+    o, d = _rays(n=50, seed=3)
+    field = Ball(AABB)
+    direct = render(field, None, o, d, jax.random.PRNGKey(0), SETTINGS, False)
+    tight = dataclasses.replace(SETTINGS, density_budget=4.0, color_budget=2.0)  # forces the overflow retry
+    chunked = render_image_rays(field, None, np.asarray(o), np.asarray(d), tight, chunk=16)  # 50 = 3 x 16 + 2
+    np.testing.assert_allclose(chunked["rgb"], np.asarray(direct["rgb"]), atol=1e-6)
+    assert chunked["density_evals"] == int(np.asarray(direct["ray_density_samples"]).sum()) == int(direct["occupied"])
+    assert chunked["color_evals"] == int(direct["color_evals"])
