@@ -9,10 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import pywt
 
 from frugal_jax import wavelets
-
-pywt = pytest.importorskip("pywt")
 
 MODE = "periodization"
 WAVELETS = ["haar", "db2", "coif4", "bior4.4", "sym5", "rbio2.2", "db8"]

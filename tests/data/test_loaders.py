@@ -8,7 +8,6 @@ shows up as a ray mismatch.
 
 from __future__ import annotations
 
-import inspect
 import json
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import pytest
 
 from frugal_jax import cameras
 from frugal_jax.data import dtu as dtu_mod
+from frugal_jax.data import synthetic
 from frugal_jax.data._checks import uniform_view_indices
 from frugal_jax.data.errors import SceneFormatError
 from frugal_jax.data.load import detect_format, load_scene
@@ -344,18 +344,9 @@ def test_dtu_explicit_ids_keep_given_order(dtu_scene):
 # ----------------------------------------------------------------------------- frugal_jax's own writer
 
 
-def _synthetic():
-    synthetic = pytest.importorskip("frugal_jax.data.synthetic")
-    if not (hasattr(synthetic, "make_scene") and hasattr(synthetic, "write_scene")):
-        pytest.skip("frugal_jax.data.synthetic does not expose make_scene / write_scene yet")
-    return synthetic
-
-
 @pytest.mark.parametrize("fmt,name", [("blender", "object"), ("llff", "forward"), ("dtu", "object")])
 def test_synthetic_writer_round_trip(tmp_path, fmt, name):
-    synthetic = _synthetic()
-    extra = {"test_views": 2} if "test_views" in inspect.signature(synthetic.make_scene).parameters else {}
-    src = synthetic.make_scene(name, width=16, height=12, views=9, seed=0, **extra)
+    src = synthetic.make_scene(name, width=16, height=12, views=9, seed=0, test_views=2)
     synthetic.write_scene(src, fmt, tmp_path)
     scene = load_scene(tmp_path, fmt=fmt)
     # Blender files list train, val, test (val may repeat test views); the other formats keep the order
