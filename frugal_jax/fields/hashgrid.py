@@ -247,8 +247,7 @@ class HashGrid(eqx.Module):
         # Rows are in bounds by construction (see level_resolutions); "clip" only guards memory
         # against NaN points (whose garbage rows are clamped; their NaN weights still give NaN).
         feats = self.table.reshape(L * T, F).at[flat_rows].get(mode="clip")               # (L, P, 8, F)
-        weights = weights.astype(feats.dtype)
-        out = sum(weights[..., c, None] * feats[..., c, :] for c in range(8))             # (L, P, F)
+        out = jnp.einsum("lpc,lpcf->lpf", weights.astype(feats.dtype), feats)            # (L, P, F)
         if active_levels is not None:
             out = out * level_mask(L, active_levels, out.dtype)[:, None, None]
         return jnp.moveaxis(out, 0, -2).reshape(*batch, L * F)

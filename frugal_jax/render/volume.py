@@ -79,7 +79,7 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
         key: PRNG key for the sample jitter. settings: RenderSettings. randomize: jitter samples.
 
     Returns:
-        dict with rgb (B, 3), depth (B,), opacity (B,), weights (B, N), t (B, N), the
+        dict with rgb (B, 3), depth (B,), opacity (B,), weights (B, N), t (B, N), sigma (B, N), the
         per-ray sample counts ray_density_samples and ray_color_samples (B,) (before any
         budget truncation), and statistics: density_evals, color_evals (evaluated counts), density_overflow,
         color_overflow (samples that did not fit the budgets), occupied (samples
@@ -104,7 +104,7 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
     rgb = evaluate_compacted(field.rgb, shade, B * N, flat_pts, flat_dirs).reshape(B, N, 3)
 
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, settings.background)
-    out.update(weights=weights, t=t, occupied=dens.count,
+    out.update(weights=weights, t=t, sigma=sigma, occupied=dens.count,
                ray_density_samples=keep.reshape(B, N).sum(-1), ray_color_samples=shade_mask.sum(-1), density_evals=jnp.minimum(dens.count, dens.valid.size),
                color_evals=jnp.minimum(shade.count, shade.valid.size),
                density_overflow=dens.overflow, color_overflow=shade.overflow)
