@@ -126,7 +126,7 @@ def test_data_folder_without_scene_files(tmp_path, capsys):
     assert _train(folder, tmp_path / "run") == 2
     assert _one_error_line(capsys) == (
         f"{folder}: no known scene format: looked for transforms_train.json (blender), "
-        "poses_bounds.npy (llff), cameras.npz (dtu)")
+        "poses_bounds.npy (llff), cameras.npz (dtu), frames/ + <sequence_id>.txt (re10k)")
 
 
 # ----------------------------------------------------------------------------- train: output folder

@@ -8,10 +8,14 @@ from .blender import load_blender
 from .dtu import load_dtu
 from .errors import SceneFormatError
 from .llff import load_llff
+from .re10k import load_re10k, looks_like_re10k
 from .scene import Scene
 
-#: The file whose presence identifies each format, in detection order.
-MARKERS = {"blender": "transforms_train.json", "llff": "poses_bounds.npy", "dtu": "cameras.npz"}
+#: What identifies each format, in detection order: a marker file, except for RE10K, whose
+#: camera file is named by its sequence (a ``frames/`` folder beside a ``.txt`` file whose
+#: second line is 19 numbers, see :func:`frugal_jax.data.re10k.looks_like_re10k`).
+MARKERS = {"blender": "transforms_train.json", "llff": "poses_bounds.npy", "dtu": "cameras.npz",
+           "re10k": "frames/ + <sequence_id>.txt"}
 
 
 def detect_format(path) -> str:
@@ -21,7 +25,7 @@ def detect_format(path) -> str:
         path: scene folder.
 
     Returns:
-        "blender", "llff" or "dtu".
+        "blender", "llff", "dtu" or "re10k".
 
     Raises:
         SceneFormatError: the folder is missing, is a file, or holds no marker file.
@@ -32,7 +36,8 @@ def detect_format(path) -> str:
     if not path.is_dir():
         raise SceneFormatError(path, "is a file; expected a scene folder")
     for fmt, marker in MARKERS.items():
-        if (path / marker).is_file():
+        found = looks_like_re10k(path) if fmt == "re10k" else (path / marker).is_file()
+        if found:
             return fmt
     looked = ", ".join(f"{m} ({f})" for f, m in MARKERS.items())
     raise SceneFormatError(path, f"no known scene format: looked for {looked}")
@@ -45,17 +50,23 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
 
     Args:
         path: scene folder.
-        fmt: "blender", "llff" or "dtu"; detected from the marker file when None.
+        fmt: "blender", "llff", "dtu" or "re10k"; detected from the marker file when None.
         views: keep this many training views (uniformly spread over the training
             candidates: ``round(linspace(0, M - 1, views))``; an explicit ``train_ids``
             is a priority list, as in RegNeRF's DTU protocol, and its first ``views`` are
-            kept). More than exist is refused.
+            kept). RE10K keeps the first ``views`` of its frames 0, 10, 20, 30 (its test
+            frames are the others in [0, 30], whatever ``views`` is; see
+            :mod:`frugal_jax.data.re10k`). More than exist is refused.
         downsample: integer factor for quick runs (area-averaged images, K scaled;
             LLFF reads images_{k}/ when it exists).
         ndc: NDC rays; LLFF only, where it defaults to True.
         white_background: composite RGBA images on white (else black).
-        test_every: LLFF/DTU test split ``ids[::test_every]`` (Blender uses its split files).
+        test_every: LLFF/DTU test split ``ids[::test_every]`` (Blender uses its split files,
+            RE10K its frame protocol).
         train_ids, test_ids: explicit view ids replacing the format's split.
+
+    RE10K records no bounds: near = 1 and far = 100 (pixelSplat's values, ray distances;
+    ``meta["bounds_source"]``); :func:`frugal_jax.data.re10k.load_re10k` takes overrides.
 
     Returns:
         the loaded :class:`Scene`.
@@ -79,5 +90,8 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
     if fmt == "llff":
         return load_llff(path, views=views, downsample=downsample, ndc=ndc, test_every=test_every,
                          train_ids=train_ids, test_ids=test_ids)
+    if fmt == "re10k":
+        return load_re10k(path, views=views, downsample=downsample, white_background=white_background,
+                          train_ids=train_ids, test_ids=test_ids)
     return load_dtu(path, views=views, downsample=downsample, white_background=white_background,
                     test_every=test_every, train_ids=train_ids, test_ids=test_ids)

@@ -1,7 +1,8 @@
 """Fields: pure equinox modules mapping points (and directions) to density and colour."""
 
 from .grid import positional_encoding as positional_encoding, sample_line as sample_line, sample_plane as sample_plane
+from .hashgrid import HashGrid as HashGrid
 from .mlp import MLP as MLP
 from .tensorf import TensoRFVM as TensoRFVM, resolution_from_voxels as resolution_from_voxels
 
-__all__ = ["MLP", "TensoRFVM", "positional_encoding", "resolution_from_voxels", "sample_line", "sample_plane"]
+__all__ = ["HashGrid", "MLP", "TensoRFVM", "positional_encoding", "resolution_from_voxels", "sample_line", "sample_plane"]

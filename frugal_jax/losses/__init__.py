@@ -1,6 +1,15 @@
 """Loss terms (pytrees with a weight) and the objective that sums them."""
 
-from .grid import AppearanceTV, DensityL1, DensityTV
-from .terms import Photometric, as_weight, evaluate, reweight
+from .fewshot import (
+    DepthSmoothness as DepthSmoothness,
+    Distortion as Distortion,
+    Occlusion as Occlusion,
+    PearsonDepth as PearsonDepth,
+    SampleDensityL1 as SampleDensityL1,
+    SparseDepth as SparseDepth,
+)
+from .grid import AppearanceTV as AppearanceTV, DensityL1 as DensityL1, DensityTV as DensityTV
+from .terms import Photometric as Photometric, as_weight as as_weight, evaluate as evaluate, reweight as reweight
 
-__all__ = ["Photometric", "DensityL1", "DensityTV", "AppearanceTV", "evaluate", "reweight", "as_weight"]
+__all__ = ["Photometric", "DensityL1", "DensityTV", "AppearanceTV", "Distortion", "Occlusion", "DepthSmoothness",
+           "PearsonDepth", "SparseDepth", "SampleDensityL1", "evaluate", "reweight", "as_weight"]

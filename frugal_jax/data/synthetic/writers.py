@@ -8,9 +8,14 @@
   near, far] with per-view z-depth bounds, ``images/imageNNN.png`` and ``images_4/`` (4x area-averaged).
 * ``dtu``: ``cameras.npz`` (``world_mat_i`` = [K [R|t]; 0 0 0 1], ``scale_mat_i`` = unit sphere ->
   world), ``image/NNNNNN.png`` (RGB composited on black) and ``mask/NNN.png`` (0 / 255).
+* ``re10k``: every view in index order as one RealEstate-10K sequence: ``<name>-<seed>.txt`` (first
+  line ``synthetic://frugal_jax/<name>/<seed>``, then per view ``timestamp fx/W fy/H cx/W cy/H 0 0``
+  and the row-major 3x4 world-to-camera matrix, OpenCV axes), timestamps ``33366 i`` microseconds,
+  and ``frames/<timestamp>.png`` (RGB as the scene shows it). The scene's splits and bounds are not
+  stored: the loader applies the 0/10/20/30 protocol (write 31+ views for the full protocol).
 
 Every format also gets ``gt_mesh.ply`` (float32 vertices, in the scene's world frame, which is the
-file's frame in all three formats) when ``scene.meta["mesh"]`` is set; the loaders read it back into
+file's frame in all four formats) when ``scene.meta["mesh"]`` is set; the loaders read it back into
 their own frames. PNGs and EXRs go through :mod:`frugal_jax.io`.
 """
 
@@ -25,8 +30,9 @@ from ... import cameras
 from ...io import write_exr, write_png
 from .._checks import GT_MESH_NAME
 
-WRITER_FORMATS = ("blender", "llff", "dtu")
+WRITER_FORMATS = ("blender", "llff", "dtu", "re10k")
 LLFF_FACTOR = 4
+RE10K_FRAME_STEP_US = 33366  # one frame at 29.97 fps, in microseconds
 
 
 def _write_png(path: Path, img) -> None:
@@ -219,13 +225,43 @@ def write_dtu(scene, out_dir: Path) -> Path:
     return out_dir
 
 
+def re10k_lines(scene, step_us: int = RE10K_FRAME_STEP_US) -> tuple[list[str], np.ndarray]:
+    """The camera-file lines of an RE10K sequence (URL first) and the (N,) int64 timestamps.
+
+    Numbers are written with 17 significant digits, so they read back exactly.
+    """
+    seed = scene.meta.get("seed", 0) if isinstance(scene.meta, dict) else 0
+    lines = [f"synthetic://frugal_jax/{scene.name or 'scene'}/{seed}"]
+    timestamps = step_us * np.arange(scene.n_views, dtype=np.int64)
+    K = np.asarray(scene.intrinsics, dtype=np.float64)
+    w, h = float(scene.width), float(scene.height)
+    for i, ts in enumerate(timestamps):
+        w2c = cameras.world_to_camera(np.asarray(scene.c2w[i], dtype=np.float64))
+        intr = [K[i, 0, 0] / w, K[i, 1, 1] / h, K[i, 0, 2] / w, K[i, 1, 2] / h]
+        numbers = " ".join(f"{x:.17g}" for x in intr + [0.0, 0.0] + w2c[:3, :4].reshape(-1).tolist())
+        lines.append(f"{int(ts)} {numbers}")
+    return lines, timestamps
+
+
+def write_re10k(scene, out_dir: Path) -> Path:
+    """RealEstate-10K layout (see module docs): one camera file and frames/<timestamp>.png."""
+    seed = scene.meta.get("seed", 0) if isinstance(scene.meta, dict) else 0
+    lines, timestamps = re10k_lines(scene)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / f"{scene.name or 'scene'}-{seed}.txt").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    for i, ts in enumerate(timestamps):
+        _write_png(out_dir / "frames" / f"{int(ts)}.png", np.asarray(scene.images[i], dtype=np.float64))
+    write_gt_mesh(scene, out_dir)
+    return out_dir
+
+
 def write_scene(scene, fmt: str, out_dir) -> Path:
     """Write ``scene`` to ``out_dir`` (created) in format ``fmt`` (one of WRITER_FORMATS).
 
     Returns:
         The output folder as a Path.
     """
-    writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu}
+    writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu, "re10k": write_re10k}
     if fmt not in writers:
         raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
     return writers[fmt](scene, Path(out_dir))
