@@ -405,3 +405,24 @@ def every_nth_split(n_views: int, test_every: int, train_ids, test_ids, path: Pa
     check_nonempty(train, path, "train")
     check_nonempty(test, path, "test")
     return train, test
+
+
+def read_image_stack(files: list[Path], k: int, background: np.ndarray):
+    """Read images of one size (RGBA composited on ``background``) and area-downsample them by k.
+
+    Args:
+        files: image files (RGB or RGBA). k: integer downsampling factor. background: (3,) colour.
+
+    Returns:
+        images (N, h, w, 3) float32, alpha masks (N, h, w) or None if all opaque, and source (H, W).
+    """
+    images, masks, had_alpha, size = [], [], False, None
+    for f in files:
+        img = read_image(f, channels=(3, 4))
+        size = size or img.shape[:2]
+        check_image_size(img, size, f, files[0])
+        had_alpha |= img.shape[-1] == 4
+        rgb, alpha = composite(img, background)
+        images.append(area_downsample(rgb, k))
+        masks.append(area_downsample(alpha, k))
+    return np.stack(images), (np.stack(masks) if had_alpha else None), size

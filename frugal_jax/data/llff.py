@@ -97,24 +97,6 @@ def image_folder(root: Path, k: int) -> tuple[Path, int]:
     return ck.require_dir(root / "images", "image folder images/"), k
 
 
-def read_images(files: list[Path], k: int) -> tuple[np.ndarray, np.ndarray | None, tuple[int, int]]:
-    """Read (RGB, or RGBA composited on white) images of one size and area-downsample them by k.
-
-    Returns:
-        images (N, h, w, 3) float32, alpha masks (N, h, w) or None if all opaque, source (H, W).
-    """
-    images, masks, had_alpha, size = [], [], False, None
-    for f in files:
-        img = ck.read_image(f, channels=(3, 4))
-        size = size or img.shape[:2]
-        ck.check_image_size(img, size, f, files[0])
-        had_alpha |= img.shape[-1] == 4
-        rgb, alpha = ck.composite(img, np.ones(3, np.float32))
-        images.append(ck.area_downsample(rgb, k))
-        masks.append(ck.area_downsample(alpha, k))
-    return np.stack(images), (np.stack(masks) if had_alpha else None), size
-
-
 def llff_intrinsics(hwf: np.ndarray, size: tuple[int, int], k: int, path: Path) -> np.ndarray:
     """(N, 3, 3) intrinsics for images of ``size`` (H, W), further downsampled by k.
 
@@ -179,7 +161,7 @@ def load_llff(root, *, views=None, downsample=None, ndc=None, test_every: int = 
     train, test = ck.every_nth_split(n, test_every, train_ids, test_ids, pb_path)
     train = ck.select_views(train, views, pb_path, ordered=train_ids is not None)
 
-    images, masks, size = read_images(files, k_left)
+    images, masks, size = ck.read_image_stack(files, k_left, np.ones(3, np.float32))
     K = llff_intrinsics(hwf, size, k_left, pb_path)
     c2w, bounds, scale, recenter = normalise_poses(c2w_gl, bounds)
     near, far = 0.9 * float(bounds.min()), float(bounds.max())

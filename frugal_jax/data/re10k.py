@@ -201,24 +201,6 @@ def frame_files(frames_dir: Path, timestamps: np.ndarray, camera_file: Path) -> 
     return out
 
 
-def read_frames(files: list[Path], k: int, background: np.ndarray):
-    """Read frames of one size (RGBA composited on ``background``) and area-downsample them by k.
-
-    Returns:
-        images (N, h, w, 3) float32, alpha masks (N, h, w) or None if all opaque, and source (H, W).
-    """
-    images, masks, had_alpha, size = [], [], False, None
-    for f in files:
-        img = ck.read_image(f, channels=(3, 4))
-        size = size or img.shape[:2]
-        ck.check_image_size(img, size, f, files[0])
-        had_alpha |= img.shape[-1] == 4
-        rgb, alpha = ck.composite(img, background)
-        images.append(ck.area_downsample(rgb, k))
-        masks.append(ck.area_downsample(alpha, k))
-    return np.stack(images), (np.stack(masks) if had_alpha else None), size
-
-
 def protocol_split(n_frames: int, views, train_ids, test_ids, path: Path):
     """Train and test ids of the 0/10/20/30 protocol (see the module docs).
 
@@ -299,7 +281,7 @@ def load_re10k(root, *, views=None, downsample=None, white_background: bool = Tr
     train, test = protocol_split(len(timestamps), views, train_ids, test_ids, cam_path)
 
     background = np.full(3, 1.0 if white_background else 0.0, np.float32)
-    images, masks, size = read_frames(files, k, background)
+    images, masks, size = ck.read_image_stack(files, k, background)
     K = re10k_intrinsics(intr, size, k)
     c2w = np.linalg.inv(w2c)
     c2w[:, 3] = [0.0, 0.0, 0.0, 1.0]

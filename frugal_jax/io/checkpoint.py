@@ -39,7 +39,6 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .rundir import fsync_dir, to_jsonable, write_temp
 

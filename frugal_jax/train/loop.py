@@ -13,7 +13,6 @@ import signal
 import time
 from pathlib import Path
 
-import numpy as np
 from tqdm.auto import tqdm
 
 from ..io import CHECKPOINT_NAME, CheckpointError, inspect_checkpoint, load_latest, previous_path, save_checkpoint
