@@ -3,6 +3,7 @@
 from .grid import positional_encoding as positional_encoding, sample_line as sample_line, sample_plane as sample_plane
 from .hashgrid import HashGrid as HashGrid
 from .mlp import MLP as MLP
+from .multiscale import multiscale_fields as multiscale_fields, scale_step as scale_step, scale_view as scale_view
 from .tensorf import TensoRFVM as TensoRFVM, resolution_from_voxels as resolution_from_voxels
 
-__all__ = ["HashGrid", "MLP", "TensoRFVM", "positional_encoding", "resolution_from_voxels", "sample_line", "sample_plane"]
+__all__ = ["HashGrid", "MLP", "multiscale_fields", "scale_step", "scale_view", "TensoRFVM", "positional_encoding", "resolution_from_voxels", "sample_line", "sample_plane"]
