@@ -278,8 +278,10 @@ class TensoRFRun:
         if opt_state is None:  # a new optimiser: its decay restarts here unless lr_upsample_reset is off
             self.decay_offset = 0 if cfg.lr_upsample_reset else step
         self.optimizer = build_optimizer(cfg, field, cfg.steps, self.decay_offset)
-        state = init_state(field, self.optimizer, key, step)
-        self.state = state if opt_state is None else TrainState(field, opt_state, state.step, key)
+        if opt_state is None:
+            self.state = init_state(field, self.optimizer, key, step)
+        else:
+            self.state = TrainState(field, opt_state, jnp.asarray(step, jnp.int32), key)
         self._train_step = make_train_step(batch_loss, self.optimizer)
         self._refresh_settings()
 
