@@ -399,7 +399,5 @@ class TensoRFRun:
         self.color_budget = math.inf if meta["color_budget"] is None else meta["color_budget"]
         self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
         self._install(state.params, int(state.step), state.key, opt_state=state.opt_state)
-        self.state = state
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
         self.grid = tree["grid"]
-        self._refresh_settings()

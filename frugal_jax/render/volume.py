@@ -105,7 +105,8 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
 
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, settings.background)
     out.update(weights=weights, t=t, sigma=sigma, occupied=dens.count,
-               ray_density_samples=keep.reshape(B, N).sum(-1), ray_color_samples=shade_mask.sum(-1), density_evals=jnp.minimum(dens.count, dens.valid.size),
+               ray_density_samples=keep.reshape(B, N).sum(-1), ray_color_samples=shade_mask.sum(-1),
+               density_evals=jnp.minimum(dens.count, dens.valid.size),
                color_evals=jnp.minimum(shade.count, shade.valid.size),
                density_overflow=dens.overflow, color_overflow=shade.overflow)
     return out
