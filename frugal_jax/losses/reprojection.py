@@ -79,10 +79,8 @@ def backproject(uv, depth, K, c2w):
         (P, 3) world points ``c + t d``.
     """
     uv, depth, K, c2w = (jnp.asarray(a) for a in (uv, depth, K, c2w))
-    d_cam = _camera_dirs(uv, K)
-    d_cam = d_cam / jnp.linalg.norm(d_cam, axis=-1, keepdims=True)  # norm >= 1: safe
-    d = d_cam @ c2w[:3, :3].T
-    return c2w[:3, 3] + depth[..., None] * d
+    origins, directions = cameras.pixel_rays(K, c2w, uv)  # unit directions: |K^-1 [u, v, 1]| >= 1
+    return origins + depth[..., None] * directions
 
 
 def backproject_z(uv, z, K, c2w):
