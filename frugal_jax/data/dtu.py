@@ -117,19 +117,6 @@ def _read_masks(files: list[Path], size: tuple[int, int], reference: Path, k: in
     return np.stack(masks)
 
 
-def _read_images(files: list[Path], white_background: bool, k: int):
-    """Images (N, h, w, 3) float32, whether any had alpha (composited), and the source (H, W)."""
-    bg = np.full(3, 1.0 if white_background else 0.0, np.float32)
-    images, size, had_alpha = [], None, False
-    for f in files:
-        img = ck.read_image(f, channels=(3, 4))
-        size = size or img.shape[:2]
-        ck.check_image_size(img, size, f, files[0])
-        had_alpha |= img.shape[-1] == 4
-        images.append(ck.area_downsample(ck.composite(img, bg)[0], k))
-    return np.stack(images), had_alpha, size
-
-
 def load_dtu(root, *, views=None, downsample=None, white_background: bool = True, test_every: int = 8,
              train_ids=None, test_ids=None) -> Scene:
     """Load a DTU scene (IDR / NeuS layout).
@@ -163,7 +150,9 @@ def load_dtu(root, *, views=None, downsample=None, white_background: bool = True
     train, test = ck.every_nth_split(len(files), test_every, train_ids, test_ids, cam_path)
     train = ck.select_views(train, views, cam_path, ordered=train_ids is not None)
 
-    images, had_alpha, size = _read_images(files, white_background, k)
+    bg = np.full(3, 1.0 if white_background else 0.0, np.float32)
+    images, alpha, size = ck.read_image_stack(files, k, bg)
+    had_alpha = alpha is not None
     masks = None if mask_files is None else _read_masks(mask_files, size, files[0], k)
     dist = np.linalg.norm(c2w[:, :3, 3], axis=-1)
     meta = {"scale_mat": scale, "world_mat": world, "max_skew": skew, "downsample": k,
@@ -175,6 +164,6 @@ def load_dtu(root, *, views=None, downsample=None, white_background: bool = True
         images=images, intrinsics=ck.scale_intrinsics(K, 1.0 / k, 1.0 / k), c2w=c2w,
         near=max(float(dist.min()) - 1.0, MIN_NEAR), far=float(dist.max()) + 1.0,
         train_ids=train, val_ids=test.copy(), test_ids=test, bbox=BBOX.copy(), masks=masks,
-        background=np.full(3, 1.0 if white_background else 0.0, np.float32) if had_alpha else None,
+        background=bg if had_alpha else None,
         ndc=False, name=root.resolve().name, fmt="dtu", path=root, meta=meta,
     )
