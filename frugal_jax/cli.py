@@ -1,4 +1,4 @@
-"""The ``frugal-jax`` command line: train, eval, render, make-scene."""
+"""The ``frugal-jax`` command line: train, eval, render, bench, make-scene."""
 
 from __future__ import annotations
 
@@ -12,7 +12,11 @@ EPILOG = """examples:
   frugal-jax train tensorf --data object --width 64 --height 64 --steps 300 --preset fast --out runs/tensorf-object
   frugal-jax eval runs/tensorf-object
   frugal-jax render runs/tensorf-object --trajectory spiral --frames 60
+  frugal-jax train waveplanes --data dynamic --width 64 --height 64 --steps 300 --preset fast --fusion zam
+  frugal-jax render runs/waveplanes-dynamic --trajectory time --frames 30
   frugal-jax make-scene forward --format llff --out scenes/forward --width 64 --height 48
+  frugal-jax make-scene dynamic --format dnerf --out scenes/dynamic --width 64 --height 64 --views 50
+  frugal-jax make-scene dynamic --format dynerf --out scenes/dynamic-rig --views 6 --frames 30
 """
 
 
@@ -38,6 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", choices=("paper", "fast"), default="paper",
                    help="paper: the method's published settings; fast: sized to the images for CPU runs")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config setting")
+    t.add_argument("--fusion", choices=("hp", "zmm", "zam"), default=None,
+                   help="waveplanes: plane feature fusion (Hadamard product, zero-masked, zero-averaged)")
     t.add_argument("--eval-every", type=int, default=0, help="test-PSNR interval for curve.csv")
     t.add_argument("--ckpt-every", type=int, default=1000)
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
@@ -51,8 +57,11 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", help="render a trajectory of a trained run to PNGs and an mp4")
     r.add_argument("run")
-    r.add_argument("--trajectory", choices=("test", "spiral"), default="spiral")
+    r.add_argument("--trajectory", choices=("test", "spiral", "time"), default="spiral",
+                   help="time: dynamic runs, the first test camera while time runs from 0 to 1")
     r.add_argument("--frames", type=int, default=60)
+    r.add_argument("--time", type=float, default=None, help="dynamic runs: render every frame at this time in "
+                   "[0, 1] (default: spiral sweeps time, test uses each view's time)")
 
     b = sub.add_parser("bench", help="one Markdown table of finished runs (PSNR, time, cost; ratios to the first)")
     b.add_argument("runs", nargs="+")
@@ -65,9 +74,29 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--out", required=True)
     m.add_argument("--width", type=int, default=100)
     m.add_argument("--height", type=int, default=100)
-    m.add_argument("--views", type=int, default=None)
+    m.add_argument("--views", type=int, default=None,
+                   help="training views (dynamic in dynerf: rig cameras, default 6; cam00 is the test camera)")
+    m.add_argument("--test-views", type=int, default=None, help="test views (object, forward, dynamic)")
+    m.add_argument("--frames", type=int, default=None, help="frames per camera of a dynerf rig (default 30)")
     m.add_argument("--seed", type=int, default=0)
     return p
+
+
+def _make_scene(args):
+    """The Scene ``make-scene`` writes: the dynamic rig for --format dynerf, else :func:`make_scene`."""
+    from .data.synthetic import make_dynamic_rig, make_scene
+
+    if args.format == "dynerf":
+        if args.scene != "dynamic":
+            raise ValueError(f"dynerf format stores multi-view videos of the dynamic scene, not {args.scene!r}")
+        if args.test_views is not None:
+            raise ValueError("dynerf's test views are cam00's frames; set --views (cameras) and --frames instead")
+        rig = {k: v for k, v in (("cameras", args.views), ("frames", args.frames)) if v is not None}
+        return make_dynamic_rig(width=args.width, height=args.height, seed=args.seed, **rig)
+    if args.frames is not None:
+        raise ValueError("--frames is for --format dynerf (frames per rig camera)")
+    kwargs = {k: v for k, v in (("views", args.views), ("test_views", args.test_views)) if v is not None}
+    return make_scene(args.scene, width=args.width, height=args.height, seed=args.seed, **kwargs)
 
 
 LPIPS_HELP = ("LPIPS weights: a folder with torchvision's alexnet-owt-7be5be79.pth and lpips' alex.pth, or an "
@@ -137,6 +166,10 @@ def main(argv=None) -> int:
             config_cls, _ = get_method(args.method)
             out = args.out or f"runs/{args.method}-{Path(args.data).name}"
             overrides = runs.parse_overrides(config_cls, args.set)
+            if args.fusion is not None:
+                if args.method != "waveplanes":
+                    raise ValueError(f"--fusion is a waveplanes setting; {args.method} has none")
+                overrides["fusion"] = args.fusion
             _check_run_out(Path(out), args.resume, args.overwrite)
             metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
                                  width=args.width, height=args.height, preset=args.preset,
@@ -148,7 +181,7 @@ def main(argv=None) -> int:
         elif args.command == "eval":
             print(_summary(runs.evaluate(args.run)))
         elif args.command == "render":
-            print(f"wrote {runs.render(args.run, args.trajectory, args.frames)}")
+            print(f"wrote {runs.render(args.run, args.trajectory, args.frames, time=args.time)}")
         elif args.command == "bench":
             rows = runs.summarise(args.runs)
             table = runs.summary_markdown(rows)
@@ -158,11 +191,9 @@ def main(argv=None) -> int:
             if args.plot:
                 print(f"wrote {runs.pareto_plot(rows, args.plot)}")
         elif args.command == "make-scene":
-            from .data.synthetic import make_scene, write_scene
+            from .data.synthetic import write_scene
             _check_folder_target(Path(args.out))
-            kwargs = {} if args.views is None else {"views": args.views}
-            scene = make_scene(args.scene, width=args.width, height=args.height, seed=args.seed, **kwargs)
-            print(f"wrote {write_scene(scene, args.format, args.out)}")
+            print(f"wrote {write_scene(_make_scene(args), args.format, args.out)}")
     except Interrupted as err:
         print(f"frugal-jax: {err}", file=sys.stderr)
         return 130

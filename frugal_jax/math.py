@@ -8,6 +8,7 @@ Keep numerical special cases here, in one place, as camp_zipnerf does.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 TINY = 1e-20
@@ -51,3 +52,19 @@ def safe_normalize(x, axis: int = -1, eps: float = TINY):
 def log_lerp(t, v0, v1):
     """Log-linear interpolation exp((1-t) log v0 + t log v1) for v0, v1 > 0."""
     return jnp.exp((1.0 - t) * jnp.log(v0) + t * jnp.log(v1))
+
+
+@jax.custom_jvp
+def trunc_exp(x):
+    """exp(x) whose gradient is taken at clip(x, -15, 15) (K-Planes' density activation).
+
+    The value is :func:`safe_exp` (no float32 overflow); the derivative is bounded by
+    exp(15), so a large pre-activation cannot blow up a step.
+    """
+    return safe_exp(x)
+
+
+@trunc_exp.defjvp
+def _trunc_exp_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return trunc_exp(x), jnp.exp(jnp.clip(x, -15.0, 15.0)) * dx

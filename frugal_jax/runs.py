@@ -63,14 +63,21 @@ def model_size(params) -> tuple[int, int]:
 
 
 def render_flops_per_pixel(run) -> float:
-    """XLA's FLOP count of one jitted render chunk (with the run's budgets) divided by its rays."""
+    """XLA's FLOP count of one jitted render chunk (with the run's budgets) divided by its rays.
+
+    A run with ``render_field()`` (WavePlanes: its decoded planes, computed once per image) is
+    counted on that field; dynamic runs render at the rays' capture times.
+    """
     from .render.volume import render_rays
     n = run.cfg.eval_chunk
     o = np.asarray(run.rays["origins"][:n])
     d = np.asarray(run.rays["directions"][:n])
+    t = np.asarray(run.rays["times"][:n]) if "times" in run.rays else None
+    field = run.render_field() if hasattr(run, "render_field") else run.state.params
     settings = run.settings
-    fn = lambda f, g, o, d: render_rays(f, g, o, d, jax.random.PRNGKey(0), settings, randomize=False)["rgb"]
-    return cost_of(fn, run.state.params, run.grid, o, d)["flops"] / n
+    fn = lambda f, g, o, d, t: render_rays(f, g, o, d, jax.random.PRNGKey(0), settings, randomize=False,
+                                           times=t)["rgb"]
+    return cost_of(fn, field, run.grid, o, d, t)["flops"] / n
 
 
 def final_metrics(run, rundir: RunDir, train_info: dict) -> dict:
@@ -89,6 +96,8 @@ def final_metrics(run, rundir: RunDir, train_info: dict) -> dict:
                "per_view_psnr": ev["per_view_psnr"], "test_views": [int(v) for v in views]}
     if ev["masked_psnr"] is not None:  # object masks (DTU protocol): scores on the object only
         metrics.update(masked_psnr=ev["masked_psnr"], masked_ssim=ev["masked_ssim"])
+    if hasattr(run, "extra_metrics"):  # e.g. WavePlanes' compressed model and its PSNR
+        metrics.update(run.extra_metrics(rundir, views))
     metrics.update({k: v for k, v in train_info.items() if k != "train_seconds"})
     if ev["lpips"] is None:
         metrics["lpips_note"] = ev["lpips_note"]
@@ -161,12 +170,37 @@ def evaluate(run_dir: str | Path) -> dict:
     return metrics
 
 
-def render(run_dir: str | Path, trajectory: str = "spiral", frames: int = 60, fps: int = 24) -> Path:
-    """Render a trajectory ("test": the test views; "spiral": around the training cameras) to PNGs and an mp4."""
+def render(run_dir: str | Path, trajectory: str = "spiral", frames: int = 60, fps: int = 24,
+           time: float | None = None) -> Path:
+    """Render a trajectory of a run to PNGs and an mp4 in ``videos/``.
+
+    Args:
+        run_dir: the run directory.
+        trajectory: "test" (the test views), "spiral" (around the training cameras) or, for dynamic
+            runs, "time" (the first test camera, held still while time runs from 0 to 1).
+        frames: number of frames. fps: video frame rate.
+        time: dynamic runs: render every frame at this time in [0, 1]; by default "spiral" sweeps time
+            from 0 to 1 along the path and "test" uses each view's capture time.
+    """
     run, rundir = open_run(run_dir)
     scene = run.scene
+    dynamic = getattr(run, "dynamic", False)
+    if time is not None and not dynamic:
+        raise ValueError(f"{run_dir}: --time is for dynamic runs (waveplanes, kplanes on a scene with times)")
+    if time is not None and not 0.0 <= time <= 1.0:
+        raise ValueError(f"time must be in [0, 1], got {time}")
+    sweep = np.linspace(0.0, 1.0, frames) if time is None else np.full(frames, time)
+    at = (lambda i: {"time": float(sweep[i])}) if dynamic else (lambda i: {})
+    name = trajectory if time is None else f"{trajectory}_t{time:.3f}"
     if trajectory == "test":
-        images = [run.render_view(int(v))["rgb"] for v in scene.test_ids[:frames]]
+        views = [int(v) for v in scene.test_ids[:frames]]
+        images = [run.render_view(v, **({} if time is None else {"time": time}))["rgb"] for v in views]
+    elif trajectory == "time":
+        if not dynamic:
+            raise ValueError(f"{run_dir}: the 'time' trajectory needs a dynamic run")
+        v = int(scene.test_ids[0])
+        K, c2w = scene.intrinsics[v], scene.c2w[v]
+        images = [run.render_view(c2w=c2w, K=K, **at(i))["rgb"] for i in range(frames)]
     elif trajectory == "spiral":
         train = scene.c2w[scene.train_ids]
         if scene.ndc:
@@ -178,12 +212,12 @@ def render(run_dir: str | Path, trajectory: str = "spiral", frames: int = 60, fp
             poses = np.stack([cameras.look_at(p, np.zeros(3), up=up)
                               for p in _orbit(radius, centre, frames, up)])
         K = scene.intrinsics[scene.train_ids[0]]
-        images = [run.render_view(c2w=p, K=K)["rgb"] for p in poses]
+        images = [run.render_view(c2w=p, K=K, **at(i))["rgb"] for i, p in enumerate(poses)]
     else:
-        raise ValueError(f"unknown trajectory {trajectory!r}; use 'test' or 'spiral'")
+        raise ValueError(f"unknown trajectory {trajectory!r}; use 'test', 'spiral' or 'time'")
     for i, img in enumerate(images):
-        write_png(rundir.file("videos", trajectory, f"{i:04d}.png"), np.clip(img, 0, 1))
-    video = rundir.file("videos", f"{trajectory}.mp4")
+        write_png(rundir.file("videos", name, f"{i:04d}.png"), np.clip(img, 0, 1))
+    video = rundir.file("videos", f"{name}.mp4")
     write_video(video, [np.clip(img, 0, 1) for img in images], fps=fps)
     return video
 

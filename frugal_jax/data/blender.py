@@ -165,6 +165,21 @@ def _intrinsics(frames: list[_Frame], size, k: int) -> np.ndarray:
     return ck.scale_intrinsics(np.stack(K), 1.0 / k, 1.0 / k)
 
 
+def resolve_splits(root: Path, n_frames: int, split_ids: dict, train_ids, test_ids, views):
+    """Train and test view ids: explicit ids if given, else the split files', then ``views`` of the training ones.
+
+    Shared by the Blender and D-NeRF loaders (same split files).
+    """
+    train = ck.explicit_ids(train_ids, n_frames, root, "train")
+    test = ck.explicit_ids(test_ids, n_frames, root, "test")
+    train = split_ids["train"] if train is None else train
+    test = split_ids["test"] if test is None else test
+    ck.check_nonempty(train, _split_path(root, "train"), "train")
+    ck.check_nonempty(test, _split_path(root, "test"), "test")
+    train = ck.select_views(train, views, _split_path(root, "train"), ordered=train_ids is not None)
+    return train, test
+
+
 def load_blender(root, *, views=None, downsample=None, white_background: bool = True,
                  train_ids=None, test_ids=None) -> Scene:
     """Load a Blender-format scene.
@@ -186,13 +201,7 @@ def load_blender(root, *, views=None, downsample=None, white_background: bool = 
     frames = [f for s in SPLITS for f in per_split[s]]
     offsets = np.cumsum([0] + [len(per_split[s]) for s in SPLITS])
     split_ids = {s: np.arange(offsets[i], offsets[i + 1]) for i, s in enumerate(SPLITS)}
-    train = ck.explicit_ids(train_ids, len(frames), root, "train")
-    test = ck.explicit_ids(test_ids, len(frames), root, "test")
-    train = split_ids["train"] if train is None else train
-    test = split_ids["test"] if test is None else test
-    ck.check_nonempty(train, _split_path(root, "train"), "train")
-    ck.check_nonempty(test, _split_path(root, "test"), "test")
-    train = ck.select_views(train, views, _split_path(root, "train"), ordered=train_ids is not None)
+    train, test = resolve_splits(root, len(frames), split_ids, train_ids, test_ids, views)
 
     images, masks, depth, had_alpha, size = _read_images(frames, white_background, k)
     mono = ck.read_mono_depths([f.image for f in frames], size, k)

@@ -5,17 +5,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from .blender import load_blender
+from .dnerf import load_dnerf, looks_like_dnerf
 from .dtu import load_dtu
+from .dynerf import load_dynerf, looks_like_dynerf
 from .errors import SceneFormatError
 from .llff import load_llff
 from .re10k import load_re10k, looks_like_re10k
 from .scene import Scene
 
-#: What identifies each format, in detection order: a marker file, except for RE10K, whose
-#: camera file is named by its sequence (a ``frames/`` folder beside a ``.txt`` file whose
-#: second line is 19 numbers, see :func:`frugal_jax.data.re10k.looks_like_re10k`).
+#: What identifies each static format: a marker file, except for RE10K, whose camera file is
+#: named by its sequence (a ``frames/`` folder beside a ``.txt`` file whose second line is 19
+#: numbers, see :func:`frugal_jax.data.re10k.looks_like_re10k`).
 MARKERS = {"blender": "transforms_train.json", "llff": "poses_bounds.npy", "dtu": "cameras.npz",
            "re10k": "frames/ + <sequence_id>.txt"}
+#: Detection order. The dynamic formats share the marker of the static format they extend and are
+#: tried just before it: D-NeRF is a Blender folder whose transforms_train.json frames have a
+#: "time" (:func:`frugal_jax.data.dnerf.looks_like_dnerf`), DyNeRF an LLFF poses_bounds.npy beside
+#: camNN.mp4 videos (:func:`frugal_jax.data.dynerf.looks_like_dynerf`).
+FORMATS = ("dnerf", "blender", "dynerf", "llff", "dtu", "re10k")
+#: The formats identified by a test other than one marker file.
+DETECTORS = {"dnerf": looks_like_dnerf, "dynerf": looks_like_dynerf, "re10k": looks_like_re10k}
+#: Forward-facing formats, where ``ndc`` applies (default True).
+NDC_FORMATS = ("llff", "dynerf")
 
 
 def detect_format(path) -> str:
@@ -25,7 +36,7 @@ def detect_format(path) -> str:
         path: scene folder.
 
     Returns:
-        "blender", "llff", "dtu" or "re10k".
+        "dnerf", "blender", "dynerf", "llff", "dtu" or "re10k".
 
     Raises:
         SceneFormatError: the folder is missing, is a file, or holds no marker file.
@@ -35,8 +46,8 @@ def detect_format(path) -> str:
         raise SceneFormatError(path, "scene folder does not exist")
     if not path.is_dir():
         raise SceneFormatError(path, "is a file; expected a scene folder")
-    for fmt, marker in MARKERS.items():
-        found = looks_like_re10k(path) if fmt == "re10k" else (path / marker).is_file()
+    for fmt in FORMATS:
+        found = DETECTORS[fmt](path) if fmt in DETECTORS else (path / MARKERS[fmt]).is_file()
         if found:
             return fmt
     looked = ", ".join(f"{m} ({f})" for f, m in MARKERS.items())
@@ -50,7 +61,7 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
 
     Args:
         path: scene folder.
-        fmt: "blender", "llff", "dtu" or "re10k"; detected from the marker file when None.
+        fmt: "blender", "llff", "dtu", "re10k", "dnerf" or "dynerf"; detected from the marker file when None.
         views: keep this many training views (uniformly spread over the training
             candidates: ``round(linspace(0, M - 1, views))``; an explicit ``train_ids``
             is a priority list, as in RegNeRF's DTU protocol, and its first ``views`` are
@@ -59,10 +70,10 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
             :mod:`frugal_jax.data.re10k`). More than exist is refused.
         downsample: integer factor for quick runs (area-averaged images, K scaled;
             LLFF reads images_{k}/ when it exists).
-        ndc: NDC rays; LLFF only, where it defaults to True.
+        ndc: NDC rays; LLFF and DyNeRF only, where it defaults to True.
         white_background: composite RGBA images on white (else black).
-        test_every: LLFF/DTU test split ``ids[::test_every]`` (Blender uses its split files,
-            RE10K its frame protocol).
+        test_every: LLFF/DTU test split ``ids[::test_every]`` (Blender and D-NeRF use their split
+            files, RE10K its frame protocol, DyNeRF cam00's frames).
         train_ids, test_ids: explicit view ids replacing the format's split.
         protocol: a named few-shot split; DTU only: "dtu" (train ids DTU_TRAIN_IDS in priority
             order, test ids DTU_TEST_IDS, see :mod:`frugal_jax.data.dtu`).
@@ -72,6 +83,8 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
 
     RE10K records no bounds: near = 1 and far = 100 (pixelSplat's values, ray distances;
     ``meta["bounds_source"]``); :func:`frugal_jax.data.re10k.load_re10k` takes overrides.
+
+    Dynamic formats (D-NeRF, DyNeRF) set ``Scene.times``; the static ones leave it None.
 
     Returns:
         the loaded :class:`Scene`.
@@ -85,13 +98,19 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
         raise SceneFormatError(path, "scene folder does not exist")
     if fmt is None:
         fmt = detect_format(path)
-    if fmt not in MARKERS:
-        raise ValueError(f"unknown scene format {fmt!r}; expected one of {sorted(MARKERS)}")
-    if fmt != "llff" and ndc:
-        raise ValueError(f"ndc=True is for forward-facing LLFF scenes, not {fmt} ({path})")
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown scene format {fmt!r}; expected one of {sorted(FORMATS)}")
+    if fmt not in NDC_FORMATS and ndc:
+        raise ValueError(f"ndc=True is for forward-facing LLFF / DyNeRF scenes, not {fmt} ({path})")
     if fmt != "dtu" and protocol is not None:
         raise ValueError(f"protocol={protocol!r} is for DTU scenes, not {fmt} ({path}); LLFF's every-8th-view "
                          "and RE10K's 0/10/20/30 protocols are their defaults")
+    if fmt == "dnerf":
+        return load_dnerf(path, views=views, downsample=downsample, white_background=white_background,
+                          train_ids=train_ids, test_ids=test_ids)
+    if fmt == "dynerf":
+        return load_dynerf(path, views=views, downsample=downsample, ndc=ndc, train_ids=train_ids,
+                           test_ids=test_ids)
     if fmt == "blender":
         return load_blender(path, views=views, downsample=downsample, white_background=white_background,
                             train_ids=train_ids, test_ids=test_ids)

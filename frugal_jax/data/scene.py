@@ -31,6 +31,8 @@ class Scene:
         ndc: whether rays should be warped to NDC (forward-facing LLFF scenes).
         name: scene name. fmt: on-disk format it came from. path: where it was read from.
         meta: free-form extra information (scale factors, file names, ...).
+        times: optional (N,) float32 capture time of every view in [0, 1] (dynamic scenes: D-NeRF's
+            per-frame ``time``, DyNeRF's frame / (T - 1)); None for static scenes.
     """
 
     images: np.ndarray
@@ -51,6 +53,7 @@ class Scene:
     fmt: str = ""
     path: Path | None = None
     meta: dict = dataclasses.field(default_factory=dict)
+    times: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:
@@ -79,7 +82,7 @@ class Scene:
         return cameras.pixel_rays(self.intrinsics[view], self.c2w[view], np.asarray(uv, dtype=np.float64))
 
     def subset(self, train_ids=None, test_ids=None, val_ids=None) -> "Scene":
-        """Same scene with other splits."""
+        """Same scene with other splits (every view, and its time, is kept)."""
         pick = lambda new, old: old if new is None else np.asarray(new, dtype=np.int64)
         return dataclasses.replace(self, train_ids=pick(train_ids, self.train_ids),
                                    test_ids=pick(test_ids, self.test_ids), val_ids=pick(val_ids, self.val_ids))

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from . import frugalnerf, tensorf
+from . import frugalnerf, kplanes, tensorf, waveplanes
 
 #: name -> (config class, run class). Every run class follows the protocol of train/loop.py.
 METHODS = {"tensorf": (tensorf.TensoRFConfig, tensorf.TensoRFRun),
-           "frugalnerf": (frugalnerf.FrugalNeRFConfig, frugalnerf.FrugalNeRFRun)}
+           "frugalnerf": (frugalnerf.FrugalNeRFConfig, frugalnerf.FrugalNeRFRun),
+           "waveplanes": (waveplanes.WavePlanesConfig, waveplanes.WavePlanesRun),
+           "kplanes": (kplanes.KPlanesConfig, kplanes.KPlanesRun)}
 
 
 def get_method(name: str):
@@ -17,4 +19,4 @@ def get_method(name: str):
         raise ValueError(f"unknown method {name!r}; available: {sorted(METHODS)}") from None
 
 
-__all__ = ["METHODS", "get_method", "frugalnerf", "tensorf"]
+__all__ = ["METHODS", "get_method", "frugalnerf", "kplanes", "tensorf", "waveplanes"]

@@ -84,11 +84,7 @@ class TensoRFConfig:
             base = dataclasses.replace(base, steps=steps,
                                        upsample_steps=scale_steps(base.upsample_steps, base.steps, steps),
                                        alpha_mask_steps=scale_steps(base.alpha_mask_steps, base.steps, steps))
-        if preset == "fast":
-            base = dataclasses.replace(base, **cls.fast_settings(scene, base.steps))
-        elif preset != "paper":
-            raise ValueError(f"unknown preset {preset!r}; use 'paper' or 'fast'")
-        return dataclasses.replace(base, **overrides)
+        return with_preset(base, cls, scene, preset, overrides)
 
     @classmethod
     def fast_settings(cls, scene: Scene, steps: int) -> dict:
@@ -106,6 +102,15 @@ class TensoRFConfig:
                 view_pe=0, feat_pe=0, density_activation="relu", l1_initial=0.0, l1_rest=0.0,
                 tv_density=1e-2, tv_app=1e-2)
         return base
+
+
+def with_preset(base, cls, scene: Scene, preset: str, overrides: dict):
+    """``base`` with ``cls.fast_settings`` applied for ``preset="fast"`` (kept for "paper"), then ``overrides``."""
+    if preset == "fast":
+        base = dataclasses.replace(base, **cls.fast_settings(scene, base.steps))
+    elif preset != "paper":
+        raise ValueError(f"unknown preset {preset!r}; use 'paper' or 'fast'")
+    return dataclasses.replace(base, **overrides)
 
 
 def fast_preset(scene: Scene, steps: int) -> dict:
@@ -198,12 +203,15 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
 
 
 @eqx.filter_jit
-def _render_chunk(field, grid, origins, directions, settings):
-    return render_rays(field, grid, origins, directions, jax.random.PRNGKey(0), settings, randomize=False)
+def _render_chunk(field, grid, origins, directions, settings, times=None):
+    return render_rays(field, grid, origins, directions, jax.random.PRNGKey(0), settings, randomize=False,
+                       times=times)
 
 
-def render_image_rays(field, grid, origins, directions, settings: RenderSettings, chunk: int):
+def render_image_rays(field, grid, origins, directions, settings: RenderSettings, chunk: int, times=None):
     """Render many rays in fixed-size chunks, growing a chunk's budgets until nothing overflows.
+
+    ``times`` (M,) are the rays' capture times for a dynamic field (None for static fields).
 
     Returns:
         dict of rgb (M, 3), depth (M,), opacity (M,) as NumPy, and the evaluated sample counts.
@@ -212,11 +220,13 @@ def render_image_rays(field, grid, origins, directions, settings: RenderSettings
     pad = (-m) % chunk
     o = jnp.asarray(np.concatenate([origins, np.repeat(origins[-1:], pad, 0)]))
     d = jnp.asarray(np.concatenate([directions, np.repeat(directions[-1:], pad, 0)]))
+    tt = None if times is None else jnp.asarray(np.concatenate([times, np.repeat(times[-1:], pad, 0)]), jnp.float32)
     parts = []
     for start in range(0, m + pad, chunk):
         s = settings
         while True:
-            out = _render_chunk(field, grid, o[start:start + chunk], d[start:start + chunk], s)
+            t_chunk = None if tt is None else tt[start:start + chunk]
+            out = _render_chunk(field, grid, o[start:start + chunk], d[start:start + chunk], s, t_chunk)
             if int(out["density_overflow"]) == 0 and int(out["color_overflow"]) == 0:
                 break
             s = dataclasses.replace(s, density_budget=min(2 * s.density_budget, s.n_samples),

@@ -75,9 +75,15 @@ def compact(selected, budget: int) -> Compaction:
 
 
 def evaluate_compacted(fn, c: Compaction, n: int, *inputs):
-    """Evaluate ``fn`` on the compacted rows of flat inputs (M, ...) and scatter back to (n, ...) zeros."""
+    """Evaluate ``fn`` on the compacted rows of flat inputs (M, ...) and scatter back to (n, ...) zeros.
+
+    ``fn`` may return a pytree of arrays (e.g. density and features); each is scattered back.
+    """
     gathered = [x[c.index] for x in inputs]
-    values = fn(*gathered)
-    mask = c.valid.reshape((-1,) + (1,) * (values.ndim - 1))
-    values = jnp.where(mask, values, 0.0)
-    return jnp.zeros((n,) + values.shape[1:], values.dtype).at[c.index].add(values)
+
+    def scatter(values):
+        mask = c.valid.reshape((-1,) + (1,) * (values.ndim - 1))
+        values = jnp.where(mask, values, 0.0)
+        return jnp.zeros((n,) + values.shape[1:], values.dtype).at[c.index].add(values)
+
+    return jax.tree_util.tree_map(scatter, fn(*gathered))

@@ -2,7 +2,9 @@
 
 Per-ray functions (sampling, compositing) are vmapped over rays; the field is
 evaluated once on the flat set of compacted samples. Any field with
-``density(x) -> (P,)`` and ``rgb(x, d) -> (P, 3)`` renders.
+``density(x) -> (P,)`` and ``rgb(x, d) -> (P, 3)`` renders; a field whose density and colour
+share features (K-Planes, WavePlanes) may offer ``density_and_features(x) -> ((P,), (P, D))``
+and ``rgb_from_features(features, d)`` instead, so its features are looked up once.
 """
 
 from __future__ import annotations
@@ -69,14 +71,17 @@ def sample_rays(origins, directions, aabb, settings: RenderSettings, key, random
     return t, deltas, valid
 
 
-def render_rays(field, occupancy, origins, directions, key, settings: RenderSettings, randomize: bool = False):
+def render_rays(field, occupancy, origins, directions, key, settings: RenderSettings, randomize: bool = False,
+                times=None):
     """Render a batch of rays.
 
     Args:
-        field: a field with ``density`` and ``rgb`` and an ``aabb`` (2, 3).
+        field: a field with ``density`` and ``rgb`` and an ``aabb`` (2, 3); with ``times`` it is
+            called as ``density(x, t)`` and ``rgb(x, d, t)`` (t: (P,) per sample).
         occupancy: an OccupancyGrid, or None to evaluate every sample in the box.
         origins, directions: (B, 3) rays (directions unit, or NDC directions).
         key: PRNG key for the sample jitter. settings: RenderSettings. randomize: jitter samples.
+        times: optional (B,) capture time of each ray, in [0, 1] (dynamic fields).
 
     Returns:
         dict with rgb (B, 3), depth (B,), opacity (B,), weights (B, N), t (B, N), sigma (B, N), the
@@ -92,8 +97,14 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
     keep = valid.reshape(-1)
     if occupancy is not None:
         keep = keep & occupancy(flat_pts)
+    per_sample = () if times is None else (jnp.broadcast_to(times[:, None], (B, N)).reshape(-1),)
     dens = compact(keep, settings.budget(settings.density_budget, B))
-    sigma = evaluate_compacted(field.density, dens, B * N, flat_pts).reshape(B, N)
+    shared = hasattr(field, "density_and_features")  # features computed once, reused for colour
+    if shared:
+        sigma, flat_feat = evaluate_compacted(field.density_and_features, dens, B * N, flat_pts, *per_sample)
+        sigma = sigma.reshape(B, N)
+    else:
+        sigma = evaluate_compacted(field.density, dens, B * N, flat_pts, *per_sample).reshape(B, N)
     sigma = jnp.where(valid, sigma, 0.0)
     weights, _ = jax.vmap(alpha_weights)(sigma, deltas)
 
@@ -101,7 +112,10 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
     flat_dirs = jnp.broadcast_to(view[:, None, :], points.shape).reshape(-1, 3)
     shade_mask = weights > settings.weight_threshold
     shade = compact(shade_mask.reshape(-1), settings.budget(settings.color_budget, B))
-    rgb = evaluate_compacted(field.rgb, shade, B * N, flat_pts, flat_dirs).reshape(B, N, 3)
+    if shared:
+        rgb = evaluate_compacted(field.rgb_from_features, shade, B * N, flat_feat, flat_dirs).reshape(B, N, 3)
+    else:
+        rgb = evaluate_compacted(field.rgb, shade, B * N, flat_pts, flat_dirs, *per_sample).reshape(B, N, 3)
 
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, settings.background)
     out.update(weights=weights, t=t, sigma=sigma, occupied=dens.count,

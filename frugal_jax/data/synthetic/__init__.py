@@ -1,6 +1,14 @@
-"""Exact procedural scenes: analytic ray casting, GT meshes, writers to Blender / LLFF / DTU / RE10K layouts,
-synthetic monocular depth files."""
+"""Exact procedural scenes: analytic ray casting, GT meshes, writers to Blender / LLFF / DTU / RE10K /
+D-NeRF / DyNeRF layouts, synthetic monocular depth files, a dynamic scene exact at every time."""
 
+from .dynamic import (
+    MOVING_LABELS as MOVING_LABELS,
+    dynamic_cameras as dynamic_cameras,
+    dynamic_spec as dynamic_spec,
+    make_dynamic_rig as make_dynamic_rig,
+    make_dynamic_scene as make_dynamic_scene,
+    rig_cameras as rig_cameras,
+)
 from .mesh import primitive_mesh as primitive_mesh, scene_mesh as scene_mesh
 from .mono import mono_depth_map as mono_depth_map, write_mono_depth as write_mono_depth
 from .primitives import (
@@ -33,4 +41,10 @@ from .scenes import (
     object_spec as object_spec,
 )
 from .textures import Texture as Texture, sample_texture as sample_texture
-from .writers import WRITER_FORMATS as WRITER_FORMATS, image_files as image_files, write_scene as write_scene
+from .writers import (
+    WRITER_FORMATS as WRITER_FORMATS,
+    image_files as image_files,
+    write_dnerf as write_dnerf,
+    write_dynerf as write_dynerf,
+    write_scene as write_scene,
+)

@@ -1,6 +1,6 @@
 """Procedural scene specs built from a seed, their cameras, and :func:`make_scene`.
 
-Two built-in scenes:
+Three built-in scenes:
 
 * ``"object"`` (Blender-like): a textured sphere, box, torus and one small extra
   primitive inside radius 1.2 of the origin, no floor, on a white background;
@@ -10,6 +10,8 @@ Two built-in scenes:
   of a textured wall at z = 7.5 that fills every view; cameras on a jittered
   grid in the z = 0 plane, all looking along world +z with image-down = world +y
   (so world "up" is -y), i.e. OpenCV axes aligned with the world.
+* ``"dynamic"`` (D-NeRF-like): a static textured set plus objects that move, spin and pulse as
+  exact functions of time, seen by a teleporting monocular camera (see :mod:`.dynamic`).
 
 A spec is plain data (:class:`SceneSpec`: primitives, materials, lights), so
 any camera can be rendered later with :func:`.render.render_views`.
@@ -28,7 +30,7 @@ from .primitives import Box, Rectangle, Sphere, Torus, random_rotation, rotation
 from .render import render_views
 from .textures import COLOR_IMAGES, Texture
 
-BUILTIN_SCENES = ("object", "forward")
+BUILTIN_SCENES = ("object", "forward", "dynamic")
 
 OBJECT_RADIUS = 4.0
 OBJECT_CAMERA_ANGLE_X = 0.6911
@@ -358,18 +360,25 @@ def make_scene(name: str, *, width: int = 100, height: int = 100, views: int = 1
     Args:
         name: one of BUILTIN_SCENES.
         width, height: image size in pixels.
-        views: "object": training views; "forward": views in total when ``test_views`` is None.
+        views: "object", "dynamic": training views; "forward": views in total when ``test_views`` is None.
         test_views: "object": test views after the training ones (default 25). "forward": None holds
             out every 8th view (LLFF protocol); a number adds that many views and holds out evenly
-            spaced ones.
+            spaced ones. "dynamic": test frames after the training ones (default 20).
         seed: layout, texture and camera-jitter seed (the same seed gives identical scenes).
         supersample: k, RGB and alpha average k x k sub-pixel rays.
 
     Returns:
         A :class:`~frugal_jax.data.scene.Scene` (fmt "synthetic"; val_ids = test_ids) whose meta holds
         "depth_z" (N, H, W), "normals" (N, H, W, 3), "mesh" (trimesh.Trimesh), "seed" and "spec".
+        "dynamic" returns :func:`.dynamic.make_dynamic_scene`'s scene instead (``times`` set; meta
+        "moving_mask", "static_images", "spec_at", "seed", ...; no single GT mesh).
     """
     _check_args(name, width, height, views, test_views, supersample)
+    if name == "dynamic":
+        from .dynamic import make_dynamic_scene  # imports this module
+
+        return make_dynamic_scene(width=width, height=height, views=views, test_views=test_views, seed=seed,
+                                  supersample=supersample)
     n, train_ids, test_ids = _split_ids(name, views, test_views)
     if name == "object":
         spec = object_spec(seed)

@@ -1,4 +1,5 @@
-"""Write a Scene in the published on-disk layouts: Blender (NeRF synthetic), LLFF, DTU (IDR / NeuS).
+"""Write a Scene in the published on-disk layouts: Blender (NeRF synthetic), LLFF, DTU (IDR / NeuS), RE10K,
+D-NeRF and DyNeRF.
 
 * ``blender``: ``transforms_{train,val,test}.json`` ({"camera_angle_x", "frames": [{"file_path":
   "./train/r_0", "rotation": 0.0, "transform_matrix": OpenGL-axes c2w}]}), RGBA 8-bit PNGs with
@@ -14,6 +15,15 @@
   and ``frames/<timestamp>.png`` (RGB as the scene shows it). The scene's splits and bounds are not
   stored: the loader applies the 0/10/20/30 protocol (write 31+ views for the full protocol).
 
+* ``dnerf`` (D-NeRF, dynamic scenes with ``scene.times``): the Blender layout with a ``"time"`` per
+  frame ({"file_path", "rotation", "time", "transform_matrix"}). Each view's PNG (and depth EXR) is
+  written once, into the first of train, test, val that lists it; a view listed again (the synthetic
+  scenes' val = test) is a frame pointing at that file, which the loader reads as the same view.
+* ``dynerf`` (DyNeRF / Neural 3D Video, dynamic scenes from a fixed rig): ``poses_bounds.npy``
+  (n_cams, 17) in LLFF's layout (bounds over all of a camera's frames) and ``camNN.mp4`` per camera,
+  losslessly coded (H.264 RGB, libx264rgb ``-qp 0``: 8-bit frames decode exactly). The views must be
+  n_cams fixed cameras x T frames at times f / (T - 1) (:func:`rig_layout`); cam00 is the loader's test camera.
+
 Every format also gets ``gt_mesh.ply`` (float32 vertices, in the scene's world frame, which is the
 file's frame in all four formats) when ``scene.meta["mesh"]`` is set; the loaders read it back into
 their own frames. PNGs and EXRs go through :mod:`frugal_jax.io`.
@@ -27,10 +37,14 @@ from pathlib import Path
 import numpy as np
 
 from ... import cameras
-from ...io import write_exr, write_png
+from ...io import to_uint8, write_exr, write_png
 from .._checks import GT_MESH_NAME
 
-WRITER_FORMATS = ("blender", "llff", "dtu", "re10k")
+WRITER_FORMATS = ("blender", "llff", "dtu", "re10k", "dnerf", "dynerf")
+DNERF_FILE_ORDER = ("train", "test", "val")  # the split a view's file is written under: the first listing it
+#: ffmpeg settings of the DyNeRF videos: H.264 in RGB with quantiser 0, i.e. lossless 8-bit frames.
+VIDEO_CODEC, VIDEO_PIXEL_FORMAT, VIDEO_PARAMS = "libx264rgb", "rgb24", ["-qp", "0", "-preset", "medium"]
+VIDEO_FPS = 30
 LLFF_FACTOR = 4
 RE10K_FRAME_STEP_US = 33366  # one frame at 29.97 fps, in microseconds
 
@@ -255,15 +269,137 @@ def write_re10k(scene, out_dir: Path) -> Path:
     return out_dir
 
 
+def _require_times(scene, fmt: str) -> np.ndarray:
+    """``scene.times`` as (N,) float32, refusing a static scene or times outside [0, 1]."""
+    if scene.times is None:
+        raise ValueError(f"{fmt} format stores dynamic scenes; this scene has no times (scene.times is None)")
+    times = np.asarray(scene.times, dtype=np.float32).reshape(-1)
+    if times.shape[0] != scene.n_views or not np.all((times >= 0.0) & (times <= 1.0)):
+        raise ValueError(f"{fmt} format needs one time in [0, 1] per view; got {times.shape[0]} times for "
+                         f"{scene.n_views} views, range [{times.min()}, {times.max()}]")
+    return times
+
+
+def dnerf_files(scene) -> tuple[dict, dict]:
+    """Where :func:`write_dnerf` puts each view: ({view: "./<split>/r_<j>"}, {split: [(view, file_path)]}).
+
+    A view's file lies in the first split of DNERF_FILE_ORDER that lists it (j: its position there).
+    """
+    splits = dict(_split_ids(scene))
+    first = {}
+    for split in DNERF_FILE_ORDER:
+        for j, i in enumerate(np.asarray(splits[split], dtype=np.int64)):
+            first.setdefault(int(i), f"./{split}/r_{j}")
+    listed = {split: [(int(i), first[int(i)]) for i in np.asarray(ids, dtype=np.int64)]
+              for split, ids in _split_ids(scene)}
+    return first, listed
+
+
+def write_dnerf(scene, out_dir: Path) -> Path:
+    """D-NeRF layout (see module docs): Blender's files plus a per-frame "time"; one shared focal length."""
+    times = _require_times(scene, "dnerf")
+    fx = _centred_square_pixels(scene, "dnerf")
+    if not np.allclose(fx, fx[0], rtol=1e-9):
+        raise ValueError("dnerf format has one camera_angle_x per file; the views' focal lengths differ")
+    angle_x = float(2.0 * np.arctan(0.5 * scene.width / fx[0]))
+    rgba = np.concatenate([object_colors(scene), scene_alpha(scene)[..., None]], axis=-1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    first, listed = dnerf_files(scene)
+    for i, rel in first.items():
+        base = out_dir / rel
+        _write_png(base.with_name(base.name + ".png"), rgba[i])
+        if scene.depth is not None:
+            _write_exr(base.with_name(base.name + "_depth.exr"), scene.depth[i])
+    for split, entries in listed.items():
+        frames = [{"file_path": rel, "rotation": 0.0, "time": float(times[i]),
+                   "transform_matrix": cameras.opengl_to_opencv(np.asarray(scene.c2w[i], np.float64)).tolist()}
+                  for i, rel in entries]
+        doc = {"camera_angle_x": angle_x, "frames": frames}
+        (out_dir / f"transforms_{split}.json").write_text(json.dumps(doc, indent=2))
+    write_gt_mesh(scene, out_dir)
+    return out_dir
+
+
+def rig_layout(scene) -> np.ndarray:
+    """(n_cams, T) view indices of a multi-view video scene: row c holds camera c's views in time order.
+
+    Cameras are the distinct (K, c2w) pairs in order of first appearance; every camera must have
+    T views at times f / (T - 1), f = 0 .. T - 1 (ValueError otherwise).
+    """
+    times = _require_times(scene, "dynerf").astype(np.float64)
+    K, c2w = np.asarray(scene.intrinsics, np.float64), np.asarray(scene.c2w, np.float64)
+    owner = np.full(scene.n_views, -1)
+    firsts = []
+    for i in range(scene.n_views):
+        for c, j in enumerate(firsts):
+            if np.allclose(c2w[i], c2w[j], rtol=0.0, atol=1e-9) and np.allclose(K[i], K[j], rtol=1e-9, atol=0.0):
+                owner[i] = c
+                break
+        else:
+            owner[i] = len(firsts)
+            firsts.append(i)
+    rows = [np.nonzero(owner == c)[0] for c in range(len(firsts))]
+    rows = [r[np.argsort(times[r], kind="stable")] for r in rows]
+    n_frames = len(rows[0])
+    want = np.arange(n_frames) / max(n_frames - 1, 1)
+    for c, r in enumerate(rows):
+        if len(r) != n_frames:
+            raise ValueError(f"dynerf format needs every camera to have the same frames; camera {c} has {len(r)} "
+                             f"views, camera 0 has {n_frames}")
+        if not np.allclose(times[r], want, rtol=0.0, atol=1e-6):
+            raise ValueError(f"dynerf format needs frame f of every camera at time f / (T - 1); camera {c} has times "
+                             f"{times[r].tolist()}")
+    return np.stack(rows)
+
+
+def write_video_lossless(path: Path, frames) -> None:
+    """Write (T, H, W, 3) frames in [0, 1] as a lossless H.264 RGB mp4 (see VIDEO_CODEC, VIDEO_PARAMS)."""
+    import imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with imageio.get_writer(path, format="FFMPEG", mode="I", fps=VIDEO_FPS, codec=VIDEO_CODEC,
+                            pixelformat=VIDEO_PIXEL_FORMAT, macro_block_size=1, output_params=list(VIDEO_PARAMS),
+                            ffmpeg_log_level="error") as writer:
+        for frame in frames:
+            writer.append_data(to_uint8(frame))
+
+
+def dynerf_video_name(c: int, n_cams: int) -> str:
+    """File name of camera c's video: cam00.mp4, cam01.mp4, ... (more digits past 100 cameras)."""
+    return f"cam{c:0{max(2, len(str(n_cams - 1)))}d}.mp4"
+
+
+def write_dynerf(scene, out_dir: Path) -> Path:
+    """DyNeRF layout (see module docs): poses_bounds.npy (one row per camera) and one video per camera."""
+    rows = rig_layout(scene)
+    pb = llff_poses_bounds(scene)
+    bounds = pb[:, 15:17]
+    cam_pb = pb[rows[:, 0]].copy()
+    cam_pb[:, 15], cam_pb[:, 16] = bounds[rows, 0].min(axis=1), bounds[rows, 1].max(axis=1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.save(out_dir / "poses_bounds.npy", cam_pb)
+    images = np.asarray(scene.images, dtype=np.float64)
+    for c, views in enumerate(rows):
+        write_video_lossless(out_dir / dynerf_video_name(c, len(rows)), images[views])
+    write_gt_mesh(scene, out_dir)
+    return out_dir
+
+
 def image_files(scene, fmt: str, out_dir) -> list[tuple[int, Path]]:
     """The image files :func:`write_scene` writes for ``scene`` in format ``fmt``, with their view indices.
 
     Returns:
         (view index into ``scene``, file) pairs in the order the format's loader reads them
-        (Blender: train, val, test files; a view in two splits appears twice). LLFF lists
-        ``images/`` and then ``images_4/`` (its 4x area-averaged copies).
+        (Blender: train, val, test files; a view in two splits appears twice; D-NeRF: each view's
+        one file, in view order). LLFF lists ``images/`` and then ``images_4/`` (its 4x
+        area-averaged copies). DyNeRF stores videos, not image files (ValueError).
     """
     out_dir = Path(out_dir)
+    if fmt == "dnerf":
+        first, _ = dnerf_files(scene)
+        return [(i, out_dir / f"{first[i][2:]}.png") for i in sorted(first)]
+    if fmt == "dynerf":
+        raise ValueError("dynerf scenes store one video per camera, not image files")
     if fmt == "blender":
         return [(int(i), out_dir / split / f"r_{j}.png") for split, ids in _split_ids(scene)
                 for j, i in enumerate(np.asarray(ids, dtype=np.int64))]
@@ -285,7 +421,8 @@ def write_scene(scene, fmt: str, out_dir) -> Path:
     Returns:
         The output folder as a Path.
     """
-    writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu, "re10k": write_re10k}
+    writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu, "re10k": write_re10k,
+               "dnerf": write_dnerf, "dynerf": write_dynerf}
     if fmt not in writers:
         raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
     return writers[fmt](scene, Path(out_dir))

@@ -1,0 +1,345 @@
+"""WavePlanes (Azzarelli et al. 2023): dynamic (and static) scenes on wavelet-coefficient planes.
+
+The config's defaults are the WavePlanes code's D-NeRF settings (``configs/final/D-NeRF``):
+256^3 x 100 planes of 64 features as coif4 coefficients at 2 levels, HP fusion, a 4-layer
+linear decoder, Adam at 0.01 with a 512-step linear warm-up and cosine decay, plane TV 1e-4,
+SST 0.1 and space-time L1 1e-5. Samples are placed by an occupancy grid that holds where
+any time has density (the code uses proposal networks instead).
+
+:class:`PlaneRun` is the run shared with the K-Planes baseline (:mod:`.kplanes`): a pure
+jitted step on rays with capture times, an occupancy grid over the union of times,
+budgets, the static/dynamic split renders and compression at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..data.scene import Scene
+from ..fields.waveplanes import WavePlanes
+from ..io import write_png
+from ..io.compressed import load_compressed, raw_bytes, save_compressed
+from ..losses import Photometric, SampleDensityL1, evaluate
+from ..losses.planes import PlaneTV, TimeL1, TimeSmoothness
+from ..metrics import mse_to_psnr, psnr, ssim
+from ..render.occupancy import OccupancyGrid, dense_points, dilate
+from ..render.volume import RenderSettings, render_rays
+from ..train.rays import camera_rays, ray_table, view_rays
+from ..train.state import TrainState, init_state, make_train_step
+from ..viz import plot_coefficients
+from .tensorf import _finite_or_none, _render_chunk, render_image_rays, with_preset
+
+
+@dataclasses.dataclass(frozen=True)
+class WavePlanesConfig:
+    """WavePlanes hyper-parameters; names follow the code, defaults its D-NeRF config."""
+
+    steps: int = 30000
+    batch_rays: int = 4096
+    resolution: tuple[int, ...] = (256, 256, 256, 100)
+    n_features: int = 64
+    levels: int = 2
+    wavelet: str = "coif4"
+    fusion: str = "hp"
+    level_scale: tuple[float, ...] = ()
+    decoder_width: int = 128
+    decoder_layers: int = 4
+    density_shift: float = -1.0
+    lr: float = 0.01
+    warmup_steps: int = 512
+    plane_tv: float = 1e-4
+    time_smoothness: float = 0.1
+    time_l1: float = 1e-5
+    directional_sst: bool = False
+    density_l1: float = 0.0
+    n_samples: int = 192
+    ndc_samples: int = 128
+    occupancy_steps: tuple[int, ...] = (2000, 4000, 8000)
+    occupancy_resolution: int = 128
+    occupancy_times: int = 16
+    occupancy_threshold: float = 1e-3
+    weight_threshold: float = 1e-4
+    budget_margin: float = 1.3
+    compress_threshold: float = 0.1
+    eval_chunk: int = 4096
+    seed: int = 0
+
+    @classmethod
+    def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):
+        """The code's config for this scene (static scenes get three planes), scaled to ``steps``;
+        ``preset="fast"`` sizes planes and decoder for CPU runs (:meth:`fast_settings`)."""
+        base = cls()
+        if steps is not None and steps != base.steps:
+            scale = steps / base.steps
+            base = dataclasses.replace(base, steps=steps, warmup_steps=min(base.warmup_steps, max(1, steps // 10)),
+                                       occupancy_steps=tuple(sorted({max(1, round(s * scale))
+                                                                     for s in base.occupancy_steps})))
+        return with_preset(base, cls, scene, preset, overrides)
+
+    @classmethod
+    def fast_settings(cls, scene: Scene, steps: int) -> dict:
+        """Planes about one point per pixel across the box (a multiple of 2^levels), 32 time points,
+        16 features, a 2-layer 64-wide decoder, occupancy at 64^3 from 20 % of the run, 2048-ray batches."""
+        side = 2 ** 4 * max(1, int(round(max(scene.width, scene.height) / 2 ** 4)))
+        return {"resolution": (side, side, side, 32), "n_features": 16, "decoder_width": 64, "decoder_layers": 2,
+                "batch_rays": 2048, "n_samples": 2 * side, "occupancy_resolution": 64,
+                "occupancy_steps": tuple(sorted({max(1, round(f * steps)) for f in (0.2, 0.5)})),
+                "occupancy_times": 8}
+
+    def objective(self, dynamic: bool) -> dict:
+        """Photometric MSE, plane TV, optionally L1 on the sampled densities and, for dynamic scenes,
+        SST and space-time L1."""
+        terms = {"rgb": Photometric(), "plane_tv": PlaneTV(weight=self.plane_tv)}
+        if self.density_l1:
+            terms["density_l1"] = SampleDensityL1(weight=self.density_l1)
+        if dynamic:
+            terms["time_smooth"] = TimeSmoothness(weight=self.time_smoothness, directional=self.directional_sst)
+            terms["time_l1"] = TimeL1(weight=self.time_l1)
+        return terms
+
+    def build_field(self, scene: Scene, key):
+        return WavePlanes(scene.bbox, self.resolution, key=key, n_features=self.n_features, levels=self.levels,
+                          wavelet=self.wavelet, fusion=self.fusion, dynamic=scene.times is not None,
+                          level_scale=self.level_scale or None, decoder_width=self.decoder_width,
+                          decoder_layers=self.decoder_layers, density_shift=self.density_shift)
+
+
+def planes_of(params):
+    """The renderable plane field of the trained parameters (WavePlanes decodes its coefficients once)."""
+    return params.decode() if hasattr(params, "decode") else params
+
+
+def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, batch_rays: int):
+    """Objective on a random batch of training rays (with their capture times). Returns (total, logs)."""
+    k_idx, k_jit = jax.random.split(key)
+    idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
+    batch = {k: v[idx] for k, v in rays.items()}
+    out = render_rays(planes_of(params), grid, batch["origins"], batch["directions"], k_jit, settings,
+                      randomize=True, times=batch.get("times"))
+    total, values = evaluate(objective, out, batch, params)
+    logs = dict(values, psnr=mse_to_psnr(values["rgb"]), occupied=out["occupied"],
+                density_overflow=out["density_overflow"], color_overflow=out["color_overflow"],
+                density_evals=out["density_evals"], color_evals=out["color_evals"])
+    return total, logs
+
+
+def warmup_cosine(cfg) -> optax.Schedule:
+    """The code's ``warmup_cosine``: linear from 0 to ``lr`` over ``warmup_steps``, then cosine to 0 at ``steps``."""
+    return optax.warmup_cosine_decay_schedule(0.0, cfg.lr, min(cfg.warmup_steps, cfg.steps - 1), cfg.steps, 0.0)
+
+
+def param_labels(field):
+    """'train' for every array leaf but the box, which is 'frozen' (rays are clipped to it, so
+    it would otherwise receive gradients and move)."""
+    labels = jax.tree_util.tree_map(lambda _: "train", eqx.filter(field, eqx.is_array))
+    return eqx.tree_at(lambda f: f.aabb, labels, "frozen")
+
+
+def build_optimizer(cfg, field) -> optax.GradientTransformation:
+    """Adam on the warm-up cosine schedule; the box is frozen."""
+    return optax.multi_transform({"train": optax.adam(warmup_cosine(cfg)), "frozen": optax.set_to_zero()},
+                                 param_labels(field))
+
+
+def render_settings(cfg, scene: Scene, density_budget: float, color_budget: float) -> RenderSettings:
+    """NDC bins for forward scenes, else ``n_samples`` fixed steps across the box diagonal."""
+    background = None if scene.background is None else tuple(float(c) for c in scene.background)
+    if scene.ndc:
+        return RenderSettings(n_samples=cfg.ndc_samples, near=0.0, far=1.0, sampling="stratified",
+                              density_budget=density_budget, color_budget=color_budget,
+                              weight_threshold=cfg.weight_threshold, background=background)
+    diag = float(np.linalg.norm(np.subtract(*scene.bbox[::-1])))
+    return RenderSettings(n_samples=cfg.n_samples, near=float(scene.near), far=float(scene.far), sampling="box",
+                          step=diag / cfg.n_samples, density_budget=density_budget, color_budget=color_budget,
+                          weight_threshold=cfg.weight_threshold, background=background)
+
+
+def occupancy_over_time(field, aabb, resolution: int, times, step: float, threshold: float,
+                        chunk: int = 131072) -> OccupancyGrid:
+    """Voxels where alpha = 1 - exp(-sigma step) reaches ``threshold`` at any of ``times`` (or, for a
+    static field, at all), dilated by one voxel."""
+    reso = (resolution,) * 3
+    pts = dense_points(aabb, reso).reshape(-1, 3)
+    dens = eqx.filter_jit(lambda f, x, t: f.density(x, t))
+    sigma = jnp.zeros(pts.shape[0])
+    for t in ([None] if times is None else times):
+        parts = []
+        for i in range(0, pts.shape[0], chunk):
+            x = pts[i:i + chunk]
+            tt = None if t is None else jnp.full((x.shape[0],), t, jnp.float32)
+            parts.append(dens(field, x, tt))
+        sigma = jnp.maximum(sigma, jnp.concatenate(parts))
+    alpha = 1.0 - jnp.exp(-sigma * step)
+    return OccupancyGrid(mask=dilate(alpha.reshape(reso) >= threshold), aabb=jnp.asarray(aabb, jnp.float32))
+
+
+class PlaneRun:
+    """A plane-field training run (WavePlanes; K-Planes subclasses it) following train/loop.py's protocol."""
+
+    name = "waveplanes"
+    loss_fn = staticmethod(batch_loss)
+
+    def __init__(self, cfg, scene: Scene):
+        self.cfg, self.scene = cfg, scene
+        self.dynamic = scene.times is not None
+        table = ray_table(scene, scene.train_ids)
+        self.rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
+        if self.dynamic:
+            self.rays["times"] = jnp.asarray(scene.times[table["view"]], jnp.float32)
+        key = jax.random.PRNGKey(cfg.seed)
+        k_field, k_state = jax.random.split(key)
+        self.grid = None
+        self.density_budget = self.color_budget = math.inf
+        self.objective = cfg.objective(self.dynamic)
+        field = cfg.build_field(scene, k_field)
+        self.optimizer = build_optimizer(cfg, field)
+        self.state = init_state(field, self.optimizer, k_state)
+        self._train_step = make_train_step(self.loss_fn, self.optimizer)
+        self._refresh_settings()
+
+    @property
+    def step(self) -> int:
+        return int(self.state.step)
+
+    def _refresh_settings(self):
+        self.settings = render_settings(self.cfg, self.scene, self.density_budget, self.color_budget)
+
+    @property
+    def sample_step(self) -> float:
+        return self.settings.step if self.settings.sampling == "box" else 1.0 / self.settings.n_samples
+
+    def update_occupancy(self):
+        """Recompute the occupancy grid over the union of times; keep the old one if it would be empty."""
+        cfg = self.cfg
+        times = np.linspace(0.0, 1.0, cfg.occupancy_times) if self.dynamic else None
+        grid = occupancy_over_time(planes_of(self.state.params), np.asarray(self.scene.bbox, np.float32), cfg.occupancy_resolution, times,
+                                   self.sample_step, cfg.occupancy_threshold)
+        if bool(jnp.any(grid.mask)):
+            self.grid = grid
+            self._set_budgets()
+
+    def _set_budgets(self, n_probe: int = 4096):
+        full = dataclasses.replace(self.settings, density_budget=math.inf, color_budget=math.inf)
+        idx = np.linspace(0, self.rays["rgb"].shape[0] - 1, n_probe).astype(np.int64)
+        times = self.rays["times"][idx] if self.dynamic else None
+        out = _render_chunk(planes_of(self.state.params), self.grid, self.rays["origins"][idx],
+                            self.rays["directions"][idx], full, times)
+        self.density_budget = max(1.0, self.cfg.budget_margin * int(out["density_evals"]) / n_probe)
+        self.color_budget = max(1.0, self.cfg.budget_margin * int(out["color_evals"]) / n_probe)
+        self._refresh_settings()
+
+    def grow_budgets(self, logs):
+        b = self.cfg.batch_rays
+        if logs["density_overflow"] > 0 or logs["color_overflow"] > 0:
+            if logs["density_overflow"] > 0:
+                self.density_budget = self.cfg.budget_margin * logs["occupied"] / b
+            if logs["color_overflow"] > 0:
+                self.color_budget = self.cfg.budget_margin * (logs["color_evals"] + logs["color_overflow"]) / b
+            self._refresh_settings()
+
+    def train_step(self) -> dict:
+        if self.step in self.cfg.occupancy_steps:
+            self.update_occupancy()
+        self.state, logs = self._train_step(self.state, self.grid, self.rays, self.objective, self.settings,
+                                            self.cfg.batch_rays)
+        logs = {k: float(v) for k, v in logs.items()}
+        self.grow_budgets(logs)
+        return logs
+
+    # -- rendering ------------------------------------------------------------------------------
+    def render_view(self, view: int | None = None, c2w=None, K=None, time: float | None = None, field=None) -> dict:
+        """Render a scene view (at its capture time), or any pose c2w / K at ``time`` in [0, 1].
+
+        ``field`` renders other parameters of the same shape (e.g. the static part, a compressed copy).
+        """
+        H, W = self.scene.height, self.scene.width
+        if view is not None:
+            o, d = view_rays(self.scene, view)
+            if time is None and self.dynamic:
+                time = float(self.scene.times[view])
+        else:
+            o, d = camera_rays(K, c2w, H, W, self.scene.ndc)
+        if self.dynamic and time is None:
+            raise ValueError("a dynamic run renders at a time: pass time in [0, 1]")
+        if time is not None and not 0.0 <= time <= 1.0:
+            raise ValueError(f"time must be in [0, 1], got {time}")
+        times = None if not self.dynamic else np.full(o.shape[0], time, np.float32)
+        params = self.state.params if field is None else field
+        out = render_image_rays(planes_of(params), self.grid, o, d, self.settings, self.cfg.eval_chunk, times)
+        return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
+                "opacity": out["opacity"].reshape(H, W), "density_evals": out["density_evals"],
+                "color_evals": out["color_evals"]}
+
+    def render_field(self):
+        """The field the renderer evaluates (WavePlanes' planes decoded once)."""
+        return planes_of(self.state.params)
+
+    def static_field(self):
+        """The trained field with its space-time part set to the identity (the static scene)."""
+        return self.state.params.static_only()
+
+    def extra_renders(self, rundir, views) -> None:
+        """The coefficient planes (WavePlanes) and, for dynamic runs, the static render (space-time part
+        removed) and |full - static| per test view."""
+        if hasattr(self.state.params, "coefficients"):
+            plot_coefficients(self.state.params, rundir.file("renders", "coefficients.png"),
+                              title=f"|wavelet coefficients| ({self.cfg.wavelet}, {self.cfg.levels} levels)")
+        if not self.dynamic:
+            return
+        static = self.static_field()
+        for v in views:
+            full = self.render_view(int(v))["rgb"]
+            still = self.render_view(int(v), field=static)["rgb"]
+            write_png(rundir.file("renders", f"test_{int(v):03d}_static.png"), np.clip(still, 0, 1))
+            write_png(rundir.file("renders", f"test_{int(v):03d}_dynamic.png"), np.clip(np.abs(full - still), 0, 1))
+
+    def extra_metrics(self, rundir, views) -> dict:
+        """Compress the field into ``compressed/``, load it back and score the test views with it."""
+        path = rundir.file("compressed", "field.xz")
+        stats = save_compressed(path, self.state.params, self.cfg.compress_threshold)
+        field = load_compressed(path, self.state.params)
+        ps, ss = [], []
+        for v in views:
+            rgb = self.render_view(int(v), field=field)["rgb"]
+            ps.append(float(psnr(rgb, self.scene.images[v])))
+            ss.append(float(ssim(rgb, self.scene.images[v])))
+        return {"model_mb_raw": raw_bytes(self.state.params) / 2 ** 20,
+                "model_mb_compressed": stats["compressed_bytes"] / 2 ** 20, "compression_ratio": stats["ratio"],
+                "compress_threshold": stats["threshold"], "kept_coefficients": stats["kept_fraction"],
+                "psnr_compressed": float(np.mean(ps)), "ssim_compressed": float(np.mean(ss))}
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def checkpoint_meta(self) -> dict:
+        return {"grid": None if self.grid is None else list(self.grid.mask.shape),
+                "density_budget": _finite_or_none(self.density_budget),
+                "color_budget": _finite_or_none(self.color_budget)}
+
+    def checkpoint_tree(self):
+        return {"state": self.state, "grid": self.grid}
+
+    def like_tree(self, meta: dict):
+        grid = None
+        if meta["grid"] is not None:
+            grid = OccupancyGrid(mask=jnp.zeros(meta["grid"], bool), aabb=jnp.zeros((2, 3)))
+        return {"state": self.state, "grid": grid}
+
+    def restore(self, tree, meta: dict):
+        s = tree["state"]
+        self.state = TrainState(s.params, s.opt_state, s.step, s.key)
+        self.grid = tree["grid"]
+        self.density_budget = math.inf if meta["density_budget"] is None else meta["density_budget"]
+        self.color_budget = math.inf if meta["color_budget"] is None else meta["color_budget"]
+        self._refresh_settings()
+
+
+class WavePlanesRun(PlaneRun):
+    """A WavePlanes run."""
+
+    name = "waveplanes"

@@ -1,0 +1,47 @@
+"""Scores of a static / dynamic split (WavePlanes' space-only render, supplement Fig. 6).
+
+Given the space-only render of a view, the full render, and the exact images of the scene
+with and without its moving objects plus the mask of pixels a moving object covers, the
+split is right when (a) off the mask the static render equals the full render, and (b) on
+the mask it shows what is behind the moving object (the static ground truth), not the object.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+
+def pooled_masked_psnr(pred, gt, mask) -> float:
+    """PSNR of the squared error pooled over every masked pixel (and channel) of every view."""
+    mse = float(np.mean(((pred - gt) ** 2)[mask]))
+    return float("inf") if mse == 0 else float(-10.0 * np.log10(mse))
+
+
+def static_split_scores(static_render, full_render, static_gt, full_gt, moving_mask) -> dict:
+    """Measured static / dynamic split of one or more views.
+
+    Args:
+        static_render, full_render: (..., H, W, 3) renders with and without the space-time part removed.
+        static_gt, full_gt: (..., H, W, 3) exact images without and with the moving objects.
+        moving_mask: (..., H, W) bool, pixels where a moving object is visible.
+
+    Returns:
+        dict with ``still_psnr`` (static vs full render off the mask), ``moving_psnr_static_gt`` and
+        ``moving_psnr_full_gt`` (static render on the mask against each ground truth),
+        ``moving_absent`` (fraction of masked pixels whose static render is closer to the static
+        ground truth than to the full one) and ``moving_fraction`` (masked share of the pixels).
+    """
+    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
+    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    m = np.asarray(moving_mask, bool)
+    out = {"moving_fraction": float(m.mean())}
+    out["still_psnr"] = pooled_masked_psnr(s, f, ~m) if (~m).any() else None
+    if m.any():
+        out["moving_psnr_static_gt"] = pooled_masked_psnr(s, sg, m)
+        out["moving_psnr_full_gt"] = pooled_masked_psnr(s, fg, m)
+        closer = np.sum((s - sg) ** 2, -1) < np.sum((s - fg) ** 2, -1)
+        out["moving_absent"] = float(closer[m].mean())
+    else:
+        out.update(moving_psnr_static_gt=None, moving_psnr_full_gt=None, moving_absent=None)
+    return out

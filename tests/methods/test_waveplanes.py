@@ -1,0 +1,139 @@
+"""WavePlanes and K-Planes end to end on a tiny dynamic D-NeRF scene, plus the static split score."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from frugal_jax import runs
+from frugal_jax.data import load_scene, make_scene, write_scene
+from frugal_jax.data.synthetic import make_dynamic_rig
+from frugal_jax.fields.waveplanes import WavePlanes
+from frugal_jax.io import read_curve, read_png
+from frugal_jax.metrics.split import static_split_scores
+from frugal_jax.methods.waveplanes import WavePlanesConfig, warmup_cosine
+
+STEPS = 8
+TINY = {"batch_rays": 128, "resolution": (16, 16, 16, 8), "n_samples": 32, "occupancy_resolution": 16,
+        "occupancy_times": 2, "occupancy_steps": (4,), "eval_chunk": 576, "wavelet": "db2"}
+SETTINGS = dict(steps=STEPS, preset="fast", progress=False, ckpt_every=4)
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scene") / "dynamic"
+    write_scene(make_scene("dynamic", width=24, height=24, views=10, test_views=2, seed=0), "dnerf", folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def wave_run(scene_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "wave"
+    return out, runs.train("waveplanes", str(scene_dir), out, overrides=dict(TINY, fusion="zam"), **SETTINGS)
+
+
+def test_waveplanes_run_directory(wave_run):
+    out, m = wave_run
+    assert m["method"] == "waveplanes" and m["steps"] == STEPS
+    assert json.loads((out / "config.json").read_text())["config"]["fusion"] == "zam"
+    curve = read_curve(out / "curve.csv")
+    for col in ("rgb", "plane_tv", "time_smooth", "time_l1"):
+        assert col in curve and np.isfinite(curve[col]).all(), col
+    for v in m["test_views"]:
+        for suffix in ("", "_static", "_dynamic"):
+            assert read_png(out / "renders" / f"test_{v:03d}{suffix}.png").shape[:2] == (24, 24)
+    assert (out / "renders" / "coefficients.png").is_file()
+    # compression: the file is what was measured, and its render was scored
+    assert (out / "compressed" / "field.xz").stat().st_size == pytest.approx(m["model_mb_compressed"] * 2 ** 20)
+    assert m["model_mb_raw"] * 2 ** 20 == m["model_bytes"]
+    assert 0 < m["kept_coefficients"] <= 1 and np.isfinite(m["psnr_compressed"])
+
+
+def test_static_render_differs_from_full_one(wave_run, scene_dir):
+    out, m = wave_run
+    run, _ = runs.open_run(out)
+    v = int(run.scene.test_ids[0])
+    full = run.render_view(v)["rgb"]
+    still = run.render_view(v, field=run.static_field())["rgb"]
+    np.testing.assert_allclose(read_png(out / "renders" / f"test_{v:03d}.png"), np.clip(full, 0, 1), atol=1 / 255)
+    assert np.abs(full - still).max() > 0  # the space-time part contributes after training
+    with pytest.raises(ValueError, match="time must be in"):
+        run.render_view(v, time=1.5)
+    # the box is frozen: rays are clipped to it, so an optimised box would drift and shrink
+    np.testing.assert_array_equal(run.state.params.aabb, np.asarray(run.scene.bbox, np.float32))
+
+
+def test_render_over_time_and_at_a_time(wave_run):
+    out, _ = wave_run
+    video = runs.render(out, "time", frames=3)
+    assert video.name == "time.mp4" and video.is_file()
+    assert len(list((out / "videos" / "time").glob("*.png"))) == 3
+    fixed = runs.render(out, "test", frames=2, time=0.25)
+    assert fixed.name == "test_t0.250.mp4"
+
+
+def test_interrupted_and_resumed_equals_uninterrupted(scene_dir, wave_run, tmp_path):
+    from frugal_jax.train.loop import Interrupted
+    out = tmp_path / "resumed"
+    with pytest.raises(Interrupted):
+        runs.train("waveplanes", str(scene_dir), out, overrides=dict(TINY, fusion="zam"), stop_after=5, **SETTINGS)
+    m = runs.train("waveplanes", str(scene_dir), out, overrides=dict(TINY, fusion="zam"), resume=True, **SETTINGS)
+    assert m["psnr"] == pytest.approx(wave_run[1]["psnr"], abs=1e-4)
+
+
+def test_kplanes_and_static_scenes(scene_dir, tmp_path):
+    m = runs.train("kplanes", str(scene_dir), tmp_path / "kp", overrides=dict(TINY, resolution=(4, 4, 4, 8)),
+                   **SETTINGS)
+    assert m["method"] == "kplanes" and np.isfinite(m["psnr"])
+    assert m["kept_coefficients"] == 1.0  # nothing is thresholded in a K-Planes model
+    static_dir = tmp_path / "forward"
+    write_scene(make_scene("forward", width=24, height=20, views=10, seed=1), "llff", static_dir)
+    m = runs.train("waveplanes", str(static_dir), tmp_path / "wp_static",
+                   overrides=dict(TINY, ndc_samples=16), **SETTINGS)
+    curve = read_curve(tmp_path / "wp_static" / "curve.csv")
+    assert "time_smooth" not in curve and "plane_tv" in curve and np.isfinite(m["psnr"])
+    assert not (tmp_path / "wp_static" / "renders" / "test_000_static.png").exists()
+
+
+def test_waveplanes_trains_on_multiview_video(tmp_path):
+    """DyNeRF layout (forward-facing rig videos, NDC rays): cam00's frames test."""
+    folder = tmp_path / "rig"
+    write_scene(make_dynamic_rig(width=24, height=24, cameras=3, frames=4), "dynerf", folder)
+    m = runs.train("waveplanes", str(folder), tmp_path / "run", overrides=dict(TINY, ndc_samples=16), **SETTINGS)
+    scene = load_scene(folder)
+    assert scene.ndc and m["test_views"] == [int(v) for v in scene.test_ids] and np.isfinite(m["psnr"])
+
+
+def test_config_defaults_schedule_and_refusals(scene_dir):
+    cfg = WavePlanesConfig()
+    assert (cfg.warmup_steps, cfg.levels, cfg.wavelet, cfg.fusion, cfg.lr) == (512, 2, "coif4", "hp", 0.01)
+    assert (cfg.plane_tv, cfg.time_smoothness, cfg.time_l1) == (1e-4, 0.1, 1e-5)
+    scene = load_scene(scene_dir)
+    short = WavePlanesConfig.for_scene(scene, steps=300)
+    assert short.warmup_steps == 30 and short.occupancy_steps == (20, 40, 80)
+    lr = warmup_cosine(short)
+    np.testing.assert_allclose([lr(0), lr(15), lr(30), lr(165), lr(300)], [0, 0.005, 0.01, 0.005, 0], atol=1e-7)
+    with pytest.raises(ValueError, match="unknown fusion"):
+        WavePlanes(np.array([[-1.0] * 3, [1.0] * 3]), (8, 8, 8, 8), key=jax.random.PRNGKey(0), fusion="add")
+    with pytest.raises(ValueError, match="unknown preset"):
+        WavePlanesConfig.for_scene(scene, preset="quick")
+
+
+def test_split_scores_on_exact_images():
+    s = make_scene("dynamic", width=24, height=24, views=4, test_views=1, seed=0)
+    full, still, mask = s.images, s.meta["static_images"], s.meta["moving_mask"]
+    ok = static_split_scores(still, full, still, full, mask)
+    assert ok["still_psnr"] == np.inf and ok["moving_absent"] == 1.0 and ok["moving_psnr_static_gt"] == np.inf
+    wrong = static_split_scores(full, full, still, full, mask)  # moving objects left in the "static" render
+    assert wrong["moving_absent"] == 0.0 and wrong["moving_psnr_full_gt"] == np.inf
+    assert 0 < ok["moving_fraction"] < 0.5
+
+
+def test_cli_fusion_and_time_refusals(wave_run, tmp_path, capsys):
+    from frugal_jax.cli import main
+    assert main(["train", "tensorf", "--data", "object", "--fusion", "zmm", "--out", str(tmp_path / "x")]) == 2
+    assert "--fusion is a waveplanes setting" in capsys.readouterr().err
+    out, _ = wave_run
+    assert main(["render", str(out), "--trajectory", "time", "--frames", "2", "--time", "2.0"]) == 2
+    assert "time must be in [0, 1]" in capsys.readouterr().err
