@@ -24,8 +24,14 @@ demo: $(STAMP)
 	$(BIN)/frugal-jax train frugalnerf $(DEMO_ARGS) --out $(DEMO_RUNS)/frugalnerf-forward-2v
 	$(BIN)/frugal-jax bench $(DEMO_RUNS)/tensorf-forward-2v $(DEMO_RUNS)/frugalnerf-forward-2v
 
+# The suite runs as three pytest processes: XLA's compiled code piles up in one long-lived
+# process (an abort inside the compilation cache was seen after ~500 tests in one process).
+TEST_GROUPS = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py" \
+              "tests/fields tests/losses tests/render tests/metrics tests/train" \
+              "tests/methods tests/test_cli.py"
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	@for group in $(TEST_GROUPS); do echo "== pytest $$group"; $(BIN)/python -m pytest $$group || exit 1; done
 
 clean:
 	rm -rf $(VENV) .jax_cache runs

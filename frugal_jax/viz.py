@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 AXIS_NAMES = "xyzt"
 
 

@@ -50,6 +50,10 @@ def builtin_scene_dir(name: str, *, fmt: str | None = None, width: int = 100, he
                  else make_scene(name, width=width, height=height, views=views, seed=seed))
         write_scene(scene, fmt, tmp)
         os.replace(tmp, folder)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not folder.is_dir():  # not another process that finished the same scene first
+            raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
