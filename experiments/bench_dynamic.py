@@ -22,7 +22,6 @@ Writes ``<out>/bench_dynamic.{md,csv}``, ``<out>/compression.md``, ``<out>/stati
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 import subprocess
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frugal_jax.io import read_curve
+from benchlib import plot_psnr_panels, write_csv
 
 #: configuration -> (method, overrides, scenes)
 CONFIGS = {
@@ -90,10 +89,7 @@ def table_rows(results: dict, splits: dict) -> list[dict]:
 
 
 def write_tables(rows: list[dict], out: Path) -> None:
-    with open(out / "bench_dynamic.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_csv(rows, out / "bench_dynamic.csv")
     lines = ["| scene | config | PSNR | SSIM | train s | MB raw | MB compressed | ratio | PSNR compressed | "
              "dPSNR compr. | dPSNR vs K-Planes | time x K-Planes | MFLOPs/px | samples/ray | static split: "
              "still PSNR | moving absent |",
@@ -190,30 +186,9 @@ def split_scores(run: Path, out: Path | None = None) -> dict:
 
 
 def plot_curves(root: Path, keys, out: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     scenes = sorted({s for s, _ in keys})
-    fig, axes = plt.subplots(1, len(scenes), figsize=(4.8 * len(scenes), 3.6), squeeze=False)
-    for ax, scene in zip(axes[0], scenes):
-        for s, config in keys:
-            if s != scene:
-                continue
-            run = run_dir(root, s, config)
-            curve = read_curve(run / "curve.csv")
-            pts = [(t, p) for t, p in zip(curve["seconds"], curve["test_psnr"]) if np.isfinite(p)]
-            final = json.loads((run / "metrics.json").read_text())
-            line = ax.plot(*zip(*pts), marker="o", label=config)[0] if pts else None
-            ax.plot(final["train_seconds"], final["psnr"], marker="*", markersize=11, linestyle="none",
-                    color=None if line is None else line.get_color())
-        ax.set_title(scene)
-        ax.set_xlabel("training seconds (2 CPU cores)")
-        ax.set_ylabel("test PSNR (dB): o first 3 test views, * all")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "psnr_vs_seconds.png", dpi=120)
-    plt.close(fig)
+    plot_psnr_panels({scene: [(c, run_dir(root, s, c)) for s, c in keys if s == scene] for scene in scenes},
+                     out / "psnr_vs_seconds.png")
 
 
 def main(argv=None) -> None:

@@ -19,7 +19,6 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import subprocess
@@ -30,7 +29,9 @@ import numpy as np
 
 from frugal_jax.data import make_scene, write_scene
 from frugal_jax.data.synthetic import write_mono_depth
-from frugal_jax.io import read_curve, read_exr
+from frugal_jax.io import read_exr
+
+from benchlib import plot_psnr_panels, write_csv
 
 #: configuration -> (method, overrides)
 CONFIGS = {
@@ -98,10 +99,7 @@ def _fmt(v, spec):
 
 
 def write_tables(rows: list[dict], out: Path) -> None:
-    with open(out / "bench_fewshot.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_csv(rows, out / "bench_fewshot.csv")
     lines = ["| scene | views | config | PSNR | masked PSNR | SSIM | LPIPS | depth L1 | train s | "
              "dPSNR vs TensoRF | time x TensoRF | MFLOPs/px | samples/ray |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -115,30 +113,10 @@ def write_tables(rows: list[dict], out: Path) -> None:
 
 
 def plot_curves(root: Path, keys, out: Path) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     groups = sorted({(s, v) for s, v, _ in keys})
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.5 * len(groups), 3.6), squeeze=False)
-    for ax, (scene, views) in zip(axes[0], groups):
-        for s, v, config in keys:
-            if (s, v) != (scene, views):
-                continue
-            run = root / "runs" / f"{s}-{v}v-{config}"
-            curve = read_curve(run / "curve.csv")
-            pts = [(t, p) for t, p in zip(curve["seconds"], curve["test_psnr"]) if np.isfinite(p)]
-            final = json.loads((run / "metrics.json").read_text())
-            line = ax.plot(*zip(*pts), marker="o", label=config)[0] if pts else None
-            ax.plot(final["train_seconds"], final["psnr"], marker="*", markersize=11, linestyle="none",
-                    color=None if line is None else line.get_color())
-        ax.set_title(f"{scene}, {views} views")
-        ax.set_xlabel("training seconds (2 CPU cores)")
-        ax.set_ylabel("test PSNR (dB): o first 3 test views, * all")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "psnr_vs_seconds.png", dpi=120)
-    plt.close(fig)
+    plot_psnr_panels({f"{scene}, {views} views": [(c, root / "runs" / f"{s}-{v}v-{c}") for s, v, c in keys
+                                                   if (s, v) == (scene, views)] for scene, views in groups},
+                     out / "psnr_vs_seconds.png")
 
 
 def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
