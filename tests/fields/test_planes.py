@@ -38,8 +38,11 @@ def test_space_time_plane_samples_time_along_its_second_axis():
     t = rng.uniform(0, 1, 50).astype(np.float32)
     feat = np.asarray(f.features(jnp.asarray(x), jnp.asarray(t)))[:, 0]
     np.testing.assert_allclose(feat, 2.0 * t, atol=1e-5)  # linear in t: bilinear lookup is exact
-    # a non-square plane with the axes swapped would not even index: (n_t, n_x) fails the t lookup
-    assert planes[2].shape == (nx, nt, 1)
+    # the code's layout, (time, space) sampled as (space, time): the same ramp then follows x, not t
+    swapped = list(planes)
+    swapped[2] = jnp.asarray(np.ascontiguousarray(np.swapaxes(ramp, 0, 1)[:nx, :nx]))
+    feat_swapped = np.asarray(_field_with(swapped).features(jnp.asarray(x), jnp.asarray(t)))[:, 0]
+    np.testing.assert_allclose(feat_swapped, 2.0 * (x[:, 0] + 1) / 2 * (nx - 1) / (nt - 1), atol=1e-5)
 
 
 def test_fusion_formulas_against_numpy():
