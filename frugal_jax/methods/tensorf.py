@@ -247,6 +247,28 @@ def as_images(out: dict, height: int, width: int) -> dict:
             "color_evals": out["color_evals"]}
 
 
+def measure_budgets(field, grid, rays: dict, settings: RenderSettings, margin: float,
+                    n_probe: int = 4096) -> tuple[float, float]:
+    """(density, colour) budgets: ``margin`` x the occupied and shaded samples per ray on ``n_probe``
+    training rays spread over the table (with their times when ``rays`` has them), at least 1."""
+    full = dataclasses.replace(settings, density_budget=math.inf, color_budget=math.inf)
+    idx = np.linspace(0, rays["rgb"].shape[0] - 1, n_probe).astype(np.int64)
+    times = rays["times"][idx] if "times" in rays else None
+    out = _render_chunk(field, grid, rays["origins"][idx], rays["directions"][idx], full, times)
+    return (max(1.0, margin * int(out["density_evals"]) / n_probe),
+            max(1.0, margin * int(out["color_evals"]) / n_probe))
+
+
+def grown_budgets(logs: dict, batch_rays: int, margin: float, density_budget: float,
+                  color_budget: float) -> tuple[float, float]:
+    """Budgets after a step: one that overflowed becomes ``margin`` x what the step needed per ray."""
+    if logs["density_overflow"] > 0:
+        density_budget = margin * logs["occupied"] / batch_rays
+    if logs["color_overflow"] > 0:
+        color_budget = margin * (logs["color_evals"] + logs["color_overflow"]) / batch_rays
+    return density_budget, color_budget
+
+
 def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262144) -> OccupancyGrid:
     """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded."""
     reso = field.resolution
@@ -357,27 +379,18 @@ class TensoRFRun:
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
         self._set_budgets()
 
-    def _set_budgets(self, n_probe: int = 4096):
-        """Measure occupied and shaded samples per ray on a probe batch; budgets = margin x measured."""
-        full = dataclasses.replace(self.settings, density_budget=math.inf, color_budget=math.inf)
-        idx = np.linspace(0, self.rays["rgb"].shape[0] - 1, n_probe).astype(np.int64)
-        out = _render_chunk(self.state.params, self.grid, self.rays["origins"][idx], self.rays["directions"][idx], full)
-        margin = self.cfg.budget_margin
-        self.density_budget = max(1.0, margin * int(out["density_evals"]) / n_probe)
-        self.color_budget = max(1.0, margin * int(out["color_evals"]) / n_probe)
+    def _set_budgets(self):
+        """Budgets = margin x the samples a probe batch occupies and shades (see :func:`measure_budgets`)."""
+        self.density_budget, self.color_budget = measure_budgets(self.state.params, self.grid, self.rays,
+                                                                 self.settings, self.cfg.budget_margin)
         self._refresh_settings()
 
     def grow_budgets(self, logs):
         """Raise a budget that overflowed this step (the dropped samples are counted in the logs)."""
-        grew = False
-        b = self.cfg.batch_rays
-        if logs["density_overflow"] > 0:
-            self.density_budget = self.cfg.budget_margin * logs["occupied"] / b
-            grew = True
-        if logs["color_overflow"] > 0:
-            self.color_budget = self.cfg.budget_margin * (logs["color_evals"] + logs["color_overflow"]) / b
-            grew = True
-        if grew:
+        old = (self.density_budget, self.color_budget)
+        self.density_budget, self.color_budget = grown_budgets(logs, self.cfg.batch_rays, self.cfg.budget_margin,
+                                                               *old)
+        if (self.density_budget, self.color_budget) != old:
             self._refresh_settings()
 
     # -- stepping ---------------------------------------------------------------------------

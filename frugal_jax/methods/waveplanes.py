@@ -34,7 +34,7 @@ from ..render.volume import RenderSettings, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
-from .tensorf import _finite_or_none, _render_chunk, render_image_rays, with_preset
+from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,23 +225,16 @@ class PlaneRun:
             self.grid = grid
             self._set_budgets()
 
-    def _set_budgets(self, n_probe: int = 4096):
-        full = dataclasses.replace(self.settings, density_budget=math.inf, color_budget=math.inf)
-        idx = np.linspace(0, self.rays["rgb"].shape[0] - 1, n_probe).astype(np.int64)
-        times = self.rays["times"][idx] if self.dynamic else None
-        out = _render_chunk(planes_of(self.state.params), self.grid, self.rays["origins"][idx],
-                            self.rays["directions"][idx], full, times)
-        self.density_budget = max(1.0, self.cfg.budget_margin * int(out["density_evals"]) / n_probe)
-        self.color_budget = max(1.0, self.cfg.budget_margin * int(out["color_evals"]) / n_probe)
+    def _set_budgets(self):
+        self.density_budget, self.color_budget = measure_budgets(planes_of(self.state.params), self.grid, self.rays,
+                                                                 self.settings, self.cfg.budget_margin)
         self._refresh_settings()
 
     def grow_budgets(self, logs):
-        b = self.cfg.batch_rays
-        if logs["density_overflow"] > 0 or logs["color_overflow"] > 0:
-            if logs["density_overflow"] > 0:
-                self.density_budget = self.cfg.budget_margin * logs["occupied"] / b
-            if logs["color_overflow"] > 0:
-                self.color_budget = self.cfg.budget_margin * (logs["color_evals"] + logs["color_overflow"]) / b
+        old = (self.density_budget, self.color_budget)
+        self.density_budget, self.color_budget = grown_budgets(logs, self.cfg.batch_rays, self.cfg.budget_margin,
+                                                               *old)
+        if (self.density_budget, self.color_budget) != old:
             self._refresh_settings()
 
     def train_step(self) -> dict:
@@ -273,9 +266,7 @@ class PlaneRun:
         times = None if not self.dynamic else np.full(o.shape[0], time, np.float32)
         params = self.state.params if field is None else field
         out = render_image_rays(planes_of(params), self.grid, o, d, self.settings, self.cfg.eval_chunk, times)
-        return {"rgb": out["rgb"].reshape(H, W, 3), "depth": out["depth"].reshape(H, W),
-                "opacity": out["opacity"].reshape(H, W), "density_evals": out["density_evals"],
-                "color_evals": out["color_evals"]}
+        return as_images(out, H, W)
 
     def render_field(self):
         """The field the renderer evaluates (WavePlanes' planes decoded once)."""
