@@ -39,6 +39,7 @@ from ..losses.reprojection import nearest_views, patch_offsets, sample_image
 from ..metrics import mse_to_psnr
 from ..render.volume import RenderSettings, render_rays
 from ..train.rays import NDC_NEAR, camera_rays, view_rays
+from ..train.sharding import constrain_batch, on_mesh
 from .tensorf import TensoRFConfig, TensoRFRun, as_images, build_objective, fast_preset, render_image_rays
 
 
@@ -233,17 +234,26 @@ def sample_novel_batch(key, data: dict, plan: StepPlan):
     return batch, o, d
 
 
-def frugal_loss(params, key, grid, data: dict, objective: dict, plan: StepPlan):
-    """The FrugalNeRF objective on one random batch. Returns (total, logs)."""
+def constrain_rays(batch: dict, origins, directions, mesh):
+    """A sampled batch sharded over ``mesh``'s devices ray by ray; the training views it reprojects
+    into (``batch["views"]``) stay whole on every device."""
+    per_ray = {k: v for k, v in batch.items() if k != "views"}
+    per_ray, origins, directions = constrain_batch((per_ray, origins, directions), mesh)
+    return {k: v if k == "views" else per_ray[k] for k, v in batch.items()}, origins, directions
+
+
+def frugal_loss(params, key, grid, data: dict, objective: dict, plan: StepPlan, mesh=None):
+    """The FrugalNeRF objective on one random batch (sharded over ``mesh``'s devices, if any).
+    Returns (total, logs)."""
     k_train, k_novel, k_render = jax.random.split(key, 3)
-    batch, o, d = sample_train_batch(k_train, data, plan)
+    batch, o, d = constrain_rays(*sample_train_batch(k_train, data, plan), mesh)
     fields = multiscale_fields(params, plan.factors, plan.mode)
     keys = jax.random.split(k_render, 2 * len(fields))
     outs = tuple(render_rays(f, grid, o, d, keys[i], s, randomize=True)
                  for i, (f, s) in enumerate(zip(fields, plan.settings)))
     novel_outs = ()
     if plan.novel_rays:
-        batch["novel"], no, nd = sample_novel_batch(k_novel, data, plan)
+        batch["novel"], no, nd = constrain_rays(*sample_novel_batch(k_novel, data, plan), mesh)
         novel_outs = tuple(render_rays(f, grid, no, nd, keys[len(fields) + i], s, randomize=True)
                            for i, (f, s) in enumerate(zip(fields, plan.novel_settings)))
     total, values = evaluate(objective, {"scales": outs, "novel": novel_outs}, batch, params)
@@ -293,7 +303,8 @@ class FrugalNeRFRun(TensoRFRun):
 
     def __init__(self, cfg: FrugalNeRFConfig, scene: Scene):
         super().__init__(cfg, scene)
-        self.data = view_data(scene, self.rays, cfg.seed, cfg.novel_poses, mono=cfg.mono_weight > 0)
+        self.data = on_mesh(view_data(scene, self.rays, cfg.seed, cfg.novel_poses, mono=cfg.mono_weight > 0),
+                            self.mesh)
         S = len(cfg.scale_factors)
         self.curve_extras = tuple(f"psnr_x{f}" for f in cfg.scale_factors[1:])
         if "geo" in self.objective:
@@ -301,6 +312,10 @@ class FrugalNeRFRun(TensoRFRun):
 
     def initial_objective(self) -> dict:
         return frugal_objective(self.cfg, self.scene, self.l1_weight(0))
+
+    def ray_batches(self) -> dict:
+        """Training rays and unseen-pose rays: both are split over ``cfg.devices``."""
+        return {"batch_rays": self.cfg.batch_rays, "novel_rays": self.cfg.novel_rays}
 
     def scheduled_objective(self) -> dict:
         """The objective at the current step: coarse colour weights decay, distortion grows."""
@@ -327,7 +342,7 @@ class FrugalNeRFRun(TensoRFRun):
                              width=self.scene.width, ndc=self.scene.ndc)
 
     def step_args(self) -> tuple:
-        return self.data, self.scheduled_objective(), self.plan
+        return self.data, self.scheduled_objective(), self.plan, self.mesh
 
     def render_view(self, view: int | None = None, c2w=None, K=None, factor: int = 1) -> dict:
         """Render at the full grid (``factor`` 1, the test-time model) or at a coarser scale."""

@@ -84,6 +84,7 @@ class Nerf2MeshConfig:
     lod_fractions: tuple[float, ...] = (1.0, 0.25, 0.0625)
     mesh_supersample: int = 2
     seed: int = 0
+    devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
 
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):

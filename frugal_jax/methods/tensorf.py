@@ -26,6 +26,7 @@ from ..render.occupancy import OccupancyGrid, dense_points, dilate, occupied_bou
 from ..render.volume import RenderSettings, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.schedules import exponential_decay, log_linear_voxels, scale_steps
+from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 
 REFERENCE_STEPS = 30000
@@ -66,6 +67,7 @@ class TensoRFConfig:
     budget_margin: float = 1.3
     eval_chunk: int = 4096
     seed: int = 0
+    devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
 
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper",
@@ -188,11 +190,12 @@ def render_settings(cfg: TensoRFConfig, field: TensoRFVM, scene: Scene, density_
                           weight_threshold=cfg.weight_threshold, background=background)
 
 
-def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, batch_rays: int):
-    """Objective on a random batch of training rays. Returns (total, logs)."""
+def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, batch_rays: int, mesh=None):
+    """Objective on a random batch of training rays (sharded over ``mesh``'s devices, if any).
+    Returns (total, logs)."""
     k_idx, k_jit = jax.random.split(key)
     idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
-    batch = {k: v[idx] for k, v in rays.items()}
+    batch = constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
     out = render_rays(params, grid, batch["origins"], batch["directions"], k_jit, settings, randomize=True)
     total, values = evaluate(objective, out, batch, params)
     logs = dict(values, psnr=mse_to_psnr(values["rgb"]) if "rgb" in values else jnp.nan,
@@ -290,6 +293,7 @@ class TensoRFRun:
 
     Attributes:
         cfg, scene: the run's config and data.
+        mesh: the device mesh the rays of a step are sharded over (None: one device).
         state: the TrainState (params = the field).
         grid: the current OccupancyGrid (None before the first alpha-mask update).
         density_budget, color_budget: mean evaluations per ray the renderer may use.
@@ -300,8 +304,9 @@ class TensoRFRun:
 
     def __init__(self, cfg: TensoRFConfig, scene: Scene):
         self.cfg, self.scene = cfg, scene
+        self.mesh = method_mesh(cfg.devices, **self.ray_batches())
         table = ray_table(scene, scene.train_ids)
-        self.rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
+        self.rays = on_mesh({k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}, self.mesh)
         self.voxel_schedule = log_linear_voxels(cfg.n_voxel_init, cfg.n_voxel_final, len(cfg.upsample_steps))
         key = jax.random.PRNGKey(cfg.seed)
         k_field, k_state = jax.random.split(key)
@@ -316,6 +321,10 @@ class TensoRFRun:
     def initial_objective(self) -> dict:
         """The loss terms at step 0."""
         return build_objective(self.cfg, self.l1_weight(0))
+
+    def ray_batches(self) -> dict:
+        """Name -> size of each batch of rays a step samples (each is split over ``cfg.devices``)."""
+        return {"batch_rays": self.cfg.batch_rays}
 
     # -- schedule ---------------------------------------------------------------------------
     @property
@@ -397,14 +406,15 @@ class TensoRFRun:
     def train_step(self) -> dict:
         """Apply due events, take one optimisation step, adapt budgets; returns float logs."""
         self.apply_events()
+        self.state, self.grid = on_mesh((self.state, self.grid), self.mesh)
         self.state, logs = self._train_step(self.state, self.grid, *self.step_args())
         logs = {k: float(v) for k, v in logs.items()}
         self.grow_budgets(logs)
         return logs
 
     def step_args(self) -> tuple:
-        """The arguments of ``loss_fn`` after the grid."""
-        return self.rays, self.objective, self.settings, self.cfg.batch_rays
+        """The arguments of ``loss_fn`` after the grid (the mesh last)."""
+        return self.rays, self.objective, self.settings, self.cfg.batch_rays, self.mesh
 
     def render_view(self, view: int | None = None, c2w=None, K=None) -> dict:
         """Render a scene view, or any pose c2w (4, 4) with intrinsics K (3, 3), to (H, W, ...) images."""

@@ -32,6 +32,7 @@ from ..metrics import mse_to_psnr, psnr, ssim
 from ..render.occupancy import OccupancyGrid, dense_points, dilate
 from ..render.volume import RenderSettings, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
+from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
@@ -70,6 +71,7 @@ class WavePlanesConfig:
     compress_threshold: float = 0.1
     eval_chunk: int = 4096
     seed: int = 0
+    devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
 
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):
@@ -119,11 +121,12 @@ def planes_of(params):
     return params.decode() if hasattr(params, "decode") else params
 
 
-def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, batch_rays: int):
-    """Objective on a random batch of training rays (with their capture times). Returns (total, logs)."""
+def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, batch_rays: int, mesh=None):
+    """Objective on a random batch of training rays (with their capture times), sharded over ``mesh``'s
+    devices if any. Returns (total, logs)."""
     k_idx, k_jit = jax.random.split(key)
     idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
-    batch = {k: v[idx] for k, v in rays.items()}
+    batch = constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
     out = render_rays(planes_of(params), grid, batch["origins"], batch["directions"], k_jit, settings,
                       randomize=True, times=batch.get("times"))
     total, values = evaluate(objective, out, batch, params)
@@ -186,7 +189,8 @@ def occupancy_over_time(field, aabb, resolution: int, times, step: float, thresh
 class PlaneRun:
     """A training run of a field on an occupancy grid, following train/loop.py's protocol.
 
-    The config gives ``build_field(scene, key)``, ``objective(dynamic)`` and ``optimizer(field)``;
+    The config gives ``build_field(scene, key)``, ``objective(dynamic)``, ``optimizer(field)`` and
+    ``devices`` (the rays of a step are sharded over ``mesh``, None for one device);
     WavePlanes, K-Planes and NeRF2Mesh's stage 1 subclass it.
     """
 
@@ -196,10 +200,12 @@ class PlaneRun:
     def __init__(self, cfg, scene: Scene):
         self.cfg, self.scene = cfg, scene
         self.dynamic = scene.times is not None
+        self.mesh = method_mesh(cfg.devices, batch_rays=cfg.batch_rays)
         table = ray_table(scene, scene.train_ids)
-        self.rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
+        rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
         if self.dynamic:
-            self.rays["times"] = jnp.asarray(scene.times[table["view"]], jnp.float32)
+            rays["times"] = jnp.asarray(scene.times[table["view"]], jnp.float32)
+        self.rays = on_mesh(rays, self.mesh)
         key = jax.random.PRNGKey(cfg.seed)
         k_field, k_state = jax.random.split(key)
         self.grid = None
@@ -252,8 +258,9 @@ class PlaneRun:
     def train_step(self) -> dict:
         if self.step in self.cfg.occupancy_steps:
             self.update_occupancy()
+        self.state, self.grid = on_mesh((self.state, self.grid), self.mesh)
         self.state, logs = self._train_step(self.state, self.grid, self.rays, self.objective, self.settings,
-                                            self.cfg.batch_rays)
+                                            self.cfg.batch_rays, self.mesh)
         logs = {k: float(v) for k, v in logs.items()}
         self.grow_budgets(logs)
         return logs

@@ -22,6 +22,32 @@ gathered::
 
 ``batch_rays`` must be divisible by the number of devices. A mesh is hashable, so it
 can be passed through the step's arguments and is then a static argument of the jit.
+
+Every training method does exactly this through its ``devices`` setting (default 1):
+:func:`method_mesh` turns it into the mesh (None for one device, so the single-device
+step and its compiled code are unchanged), :func:`on_mesh` replicates the ray tables
+once and the state and occupancy grid before each step (they change outside the step:
+grid growth, alpha masks, resume), and the method's loss constrains the rays it samples.
+From the command line::
+
+    frugal-jax train tensorf --data object --preset fast --devices 4        # or --set devices=4
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 frugal-jax train ...  # 4 devices on one CPU
+
+Multi-host launch (two hosts with 8 GPUs each, 16 devices in all). Every host runs the
+same command; the CLI calls :func:`distributed_init`, which reads the process layout from
+the environment (or pass the same values to ``jax.distributed.initialize``)::
+
+    # host A (process 0, reachable as hostA:12355 from host B)
+    JAX_COORDINATOR_ADDRESS=hostA:12355 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=0 \
+        frugal-jax train tensorf --data scenes/lego --devices 16 --set batch_rays=8192 --out runs/lego
+    # host B (process 1)
+    JAX_COORDINATOR_ADDRESS=hostA:12355 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=1 \
+        frugal-jax train tensorf --data scenes/lego --devices 16 --set batch_rays=8192 --out /tmp/lego-host1
+
+Both processes load the same data, hold the same full ray table and step in lock step;
+``--devices`` counts the devices of all hosts and must divide ``batch_rays``. Every
+process runs the whole command, run directory included: keep process 0's, and give the
+others their own ``--out`` so that no two write into the same folder.
 """
 
 from __future__ import annotations
@@ -54,7 +80,9 @@ def ray_mesh(n_devices: int | None = None, devices=None) -> Mesh:
 
 
 def _put(x, sharding: NamedSharding):
-    """device_put that also works when the sharding spans other processes' devices."""
+    """device_put that also works when the sharding spans other processes' devices (no copy when placed)."""
+    if isinstance(x, jax.Array) and x.sharding.is_equivalent_to(sharding, x.ndim):
+        return x
     if jax.process_count() == 1:
         return jax.device_put(x, sharding)
     host = np.asarray(x)  # every process holds the same full value
@@ -118,6 +146,37 @@ def constrain_batch(batch, mesh: Mesh | None):
         return jax.lax.with_sharding_constraint(leaf, sharding)
 
     return jax.tree_util.tree_map(constrain, batch)
+
+
+def method_mesh(devices: int, **batches: int) -> Mesh | None:
+    """The mesh of a method's ``devices`` setting; None for one device (the single-device step).
+
+    Args:
+        devices: how many devices every step's rays are spread over (all processes' together).
+        **batches: name -> size of each batch of rays a step samples (e.g. ``batch_rays=4096``).
+
+    Raises:
+        ValueError: ``devices`` below 1, a batch size not divisible by ``devices``, or fewer devices
+            than asked for.
+    """
+    devices = int(devices)
+    if devices < 1:
+        raise ValueError(f"devices must be at least 1, not {devices}")
+    if devices == 1:
+        return None
+    for name, size in batches.items():
+        if size % devices:
+            raise ValueError(f"{name}={size} is not divisible by devices={devices}: every device renders "
+                             f"{name} / devices rays; use a multiple of {devices}")
+    return ray_mesh(devices)
+
+
+def on_mesh(tree, mesh: Mesh | None):
+    """``tree`` replicated on every device of ``mesh`` (see :func:`replicate`); unchanged when mesh is None.
+
+    Arrays already replicated on the mesh are not copied, so calling it before every step is cheap.
+    """
+    return tree if mesh is None else replicate(tree, mesh)
 
 
 def distributed_init(coordinator_address: str | None = None, num_processes: int | None = None,
