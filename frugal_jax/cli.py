@@ -15,6 +15,9 @@ EPILOG = """examples:
   frugal-jax train waveplanes --data dynamic --width 64 --height 64 --steps 300 --preset fast --fusion zam
   frugal-jax render runs/waveplanes-dynamic --trajectory time --frames 30
   frugal-jax export-mesh runs/tensorf-object --format ply,glb --lod 0,1,2
+  frugal-jax train transientangelo --data transient --views 2 --width 32 --height 32 --steps 2000 --preset fast
+  frugal-jax train transientnerf --data transient --views 2 --photons 10 --width 32 --height 32 --preset fast
+  frugal-jax make-scene transient --format transient --out scenes/transient --width 64 --height 64 --views 5
   frugal-jax make-scene forward --format llff --out scenes/forward --width 64 --height 48
   frugal-jax make-scene dynamic --format dnerf --out scenes/dynamic --width 64 --height 64 --views 50
   frugal-jax make-scene dynamic --format dynerf --out scenes/dynamic-rig --views 6 --frames 30
@@ -45,6 +48,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config setting")
     t.add_argument("--fusion", choices=("hp", "zmm", "zam"), default=None,
                    help="waveplanes: plane feature fusion (Hadamard product, zero-masked, zero-averaged)")
+    t.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="split every step's rays over N devices (data parallelism; N must divide batch_rays; "
+                        "multi-host: set JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID)")
+    t.add_argument("--photons", type=float, default=None, metavar="PPP",
+                   help="transient methods: simulate this many mean photons per pixel (e.g. 10, 50, 150, 300; "
+                        "default clean)")
     t.add_argument("--eval-every", type=int, default=0, help="test-PSNR interval for curve.csv")
     t.add_argument("--ckpt-every", type=int, default=1000)
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
@@ -108,6 +117,9 @@ def _make_scene(args):
     if args.frames is not None:
         raise ValueError("--frames is for --format dynerf (frames per rig camera)")
     kwargs = {k: v for k, v in (("views", args.views), ("test_views", args.test_views)) if v is not None}
+    if args.scene == "transient" and args.views is None:  # a few lidar views, not make_scene's 100
+        from .data.builtin import DEFAULT_VIEWS
+        kwargs["views"] = DEFAULT_VIEWS["transient"]
     return make_scene(args.scene, width=args.width, height=args.height, seed=args.seed, **kwargs)
 
 
@@ -151,6 +163,61 @@ def _check_run_out(out: Path, resume: bool, overwrite: bool) -> None:
         raise RunDirError(f"{out}: folder holds files but no run ({RUN_MARKER} / config.json); refusing to use it")
     if not (resume or overwrite):
         raise RunDirError(f"{out}: already holds a run; pass --resume to continue it or --overwrite to replace it")
+    if resume:
+        _check_saved_run(out)
+        from .io import CHECKPOINT_NAME, previous_path
+        ckpt = out / "checkpoints" / CHECKPOINT_NAME
+        if (out / "metrics.json").is_file() and not (ckpt.is_file() or previous_path(ckpt).is_file()):
+            raise RunDirError(f"{ckpt.parent}: no checkpoint ({ckpt.name} or {previous_path(ckpt).name}) to resume "
+                              "the finished run from; --resume would retrain it over its metrics.json and curve.csv "
+                              "(pass --overwrite to retrain it)")
+
+
+def _check_saved_run(run: Path) -> None:
+    """Refuse a run whose config.json cannot rebuild it, naming the file and the key at fault.
+
+    (A missing config.json is left to the command, which says the folder is not a run.)
+    """
+    import dataclasses
+
+    from .data import load_scene, resolve_data
+    from .io import RunDirError
+    from .io.rundir import read_json
+    from .methods import METHODS
+
+    path = run / "config.json"
+    if not path.is_file():
+        return
+    saved = read_json(path)
+    need = ("method", "data", "data_args", "request")
+    if not isinstance(saved, dict) or any(k not in saved for k in need):
+        missing = [k for k in need if not isinstance(saved, dict) or k not in saved]
+        raise RunDirError(f"{path}: missing key {missing[0]!r} (a run's config.json holds {list(need)})")
+    if saved["method"] not in METHODS:
+        raise RunDirError(f"{path}: unknown method {saved['method']!r}; available: {sorted(METHODS)}")
+    config_cls = METHODS[saved["method"]][0]
+    allowed = {"request": {f.name for f in dataclasses.fields(config_cls)} | _named_params(config_cls.for_scene),
+               "data_args": _named_params(resolve_data) | _named_params(load_scene)}
+    for key, names in allowed.items():
+        if not isinstance(saved[key], dict):
+            raise RunDirError(f"{path}: '{key}' must be a JSON object, found {type(saved[key]).__name__}")
+        unknown = sorted(set(saved[key]) - names)
+        if unknown:
+            raise RunDirError(f"{path}: '{key}' has unknown setting {unknown[0]!r} for {saved['method']}")
+
+
+def _named_params(fn) -> set:
+    """The keyword-passable parameter names of ``fn`` but its first (the scene or its path)."""
+    import inspect
+
+    params = list(inspect.signature(fn).parameters.values())[1:]
+    return {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def _at_least(flag: str, value, low: int) -> None:
+    """Refuse an integer option below ``low`` (None, the default, passes)."""
+    if value is not None and value < low:
+        raise ValueError(f"{flag} must be >= {low}, got {value}")
 
 
 def _os_error_message(err: OSError) -> str:
@@ -176,13 +243,23 @@ def main(argv=None) -> int:
         if args.command == "train":
             from .methods import get_method
             config_cls, _ = get_method(args.method)
+            _at_least("--steps", args.steps, 1)
+            _at_least("--ckpt-every", args.ckpt_every, 1)
             out = args.out or f"runs/{args.method}-{Path(args.data).name}"
             overrides = runs.parse_overrides(config_cls, args.set)
             if args.fusion is not None:
                 if args.method != "waveplanes":
                     raise ValueError(f"--fusion is a waveplanes setting; {args.method} has none")
                 overrides["fusion"] = args.fusion
+            if args.photons is not None:
+                if "photons" not in getattr(config_cls, "__dataclass_fields__", {}):
+                    raise ValueError(f"--photons is a setting of the transient methods; {args.method} has none")
+                overrides["photons"] = args.photons
+            if args.devices is not None:
+                overrides.update(runs.parse_overrides(config_cls, [f"devices={args.devices}"]))
             _check_run_out(Path(out), args.resume, args.overwrite)
+            from .train.sharding import distributed_init
+            distributed_init()  # a no-op unless JAX_NUM_PROCESSES > 1 (multi-host runs)
             metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
                                  width=args.width, height=args.height, preset=args.preset,
                                  overrides=overrides, protocol=args.protocol, resume=args.resume,
@@ -191,12 +268,19 @@ def main(argv=None) -> int:
             print(_summary(metrics))
             print(f"results in {out}/ (metrics.json, curve.csv, renders/, depth/, checkpoints/)")
         elif args.command == "eval":
+            _check_saved_run(Path(args.run))
             print(_summary(runs.evaluate(args.run)))
         elif args.command == "render":
+            _at_least("--frames", args.frames, 1)
+            _check_saved_run(Path(args.run))
             print(f"wrote {runs.render(args.run, args.trajectory, args.frames, time=args.time)}")
         elif args.command == "export-mesh":
             from .export import export_mesh, parse_lods
             formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
+            _at_least("--resolution", args.resolution, 2)
+            _at_least("--faces", args.faces, 1)
+            _check_saved_run(Path(args.run))
+            _check_folder_target(Path(args.run) / "mesh")
             report = export_mesh(args.run, formats, parse_lods(args.lod), args.resolution, args.time, args.faces,
                                  args.level)
             for level in report["levels"]:

@@ -11,7 +11,7 @@ Layout (anaghmalik/TransientNeRF ``loaders/loader_synthetic.py``, ``loaders/READ
   RGB transients plus a 4th channel (the renderer's RGBA alpha), which TransientNeRF's and
   Transientangelo's loaders drop (``rgba[..., :3]``), as this one does. A train frame whose file
   is missing is looked up in ``test/test_NNN.h5`` (TransientNeRF's fallback). Negative values are
-  clipped to 0 (as both loaders do).
+  clipped to 0 (as both loaders do); a view whose transient is then all zeros (empty) is refused.
 * ``test/test_NNN_depth_gt.npy`` (or ``.h5``, dataset ``data``): (H, W, 3) first-hit points in the
   Mitsuba frame ``F p`` with ``F = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]`` (``eval.py``'s ``ax_flip``);
   depth = ``|pos - F c|``, ``c`` the camera centre. Non-finite points read as depth 0 (unknown).
@@ -231,7 +231,10 @@ def read_transient(path: Path, size: tuple | None, reference: Path | None) -> np
                                      f"of {reference.name}")
     rgb = arr[..., :3].astype(np.float32)
     ck.check_finite(rgb, path, "transient")
-    return np.maximum(rgb, 0.0)
+    rgb = np.maximum(rgb, 0.0)
+    if not rgb.any():
+        raise SceneFormatError(path, "transient is empty: every bin of every pixel is 0 (no photons recorded)")
+    return rgb
 
 
 def read_gt_depth(path: Path, c2w_gl: np.ndarray, size: tuple) -> np.ndarray:

@@ -46,6 +46,7 @@ __all__ = [
     "CHECKPOINT_NAME",
     "CheckpointError",
     "inspect_checkpoint",
+    "inspect_latest",
     "load_checkpoint",
     "load_latest",
     "previous_path",
@@ -70,6 +71,20 @@ class CheckpointError(ValueError):
         self.path = Path(path)
         self.reason = reason
         super().__init__(f"{self.path}: {reason}")
+
+
+class _Meta(dict):
+    """A checkpoint's ``meta``: a missing key raises :class:`CheckpointError` naming the file.
+
+    A method rebuilding its shapes from ``meta`` (``like_tree``) then refuses a checkpoint of
+    another method or version with the file and the key, not a bare ``KeyError``.
+    """
+
+    path: Path | None = None
+
+    def __missing__(self, key):
+        raise CheckpointError(self.path, f"meta has no key {key!r} (a checkpoint of another method or "
+                                         f"version?); it holds {sorted(self)}")
 
 
 def previous_path(path: str | os.PathLike) -> Path:
@@ -139,6 +154,9 @@ def _parse(path: Path) -> tuple[dict, bytes]:
     if hashlib.sha256(head).digest() != head_sha:
         raise CheckpointError(path, "header checksum mismatch (file is corrupted)")
     header = json.loads(head.decode("utf-8"))
+    if isinstance(header.get("meta"), dict):
+        header["meta"] = _Meta(header["meta"])
+        header["meta"].path = path
     if header.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(path, f"unsupported format version {header.get('format_version')}")
     payload = data[_PREFIX + head_len :]
@@ -167,6 +185,26 @@ def inspect_checkpoint(path: str | os.PathLike) -> dict:
         CheckpointError: the file is damaged or not a checkpoint.
     """
     return _parse(_resolve(path))[0]
+
+
+def inspect_latest(folder: str | os.PathLike, name: str = CHECKPOINT_NAME) -> dict:
+    """The header of the checkpoint :func:`load_latest` will load: ``name`` if it verifies, else its ``.prev``.
+
+    Raises:
+        FileNotFoundError / CheckpointError: ``name``'s own error when there is no ``.prev``;
+        CheckpointError (both reasons given) when both are damaged.
+    """
+    newest = Path(folder) / name
+    try:
+        return inspect_checkpoint(newest)
+    except (CheckpointError, FileNotFoundError) as first:
+        prev = previous_path(newest)
+        if not prev.is_file():
+            raise
+        try:
+            return inspect_checkpoint(prev)
+        except CheckpointError as second:
+            raise CheckpointError(newest, f"no loadable checkpoint: {first} | {second}") from second
 
 
 def _structure_diff(saved: list, wanted: list, limit: int = 5) -> str:

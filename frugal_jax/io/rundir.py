@@ -220,11 +220,14 @@ class CurveWriter:
         self._csv = csv.writer(self._file, lineterminator="\n")
 
     def _truncate(self, resume_step: int) -> None:
-        with open(self.path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-        if rows[0] != self.header:
+        try:
+            with open(self.path, newline="", encoding="utf-8") as f:
+                rows = list(csv.reader(f))
+        except (UnicodeDecodeError, csv.Error) as e:
+            raise RunDirError(f"{self.path}: cannot be read as a CSV curve ({e}); refusing to resume over it") from e
+        if not rows or rows[0] != self.header:
             raise RunDirError(
-                f"{self.path}: header {rows[0]} differs from the expected {self.header}"
+                f"{self.path}: header {rows[0] if rows else []} differs from the expected {self.header}"
             )
         kept = [rows[0]]
         for row in rows[1:]:

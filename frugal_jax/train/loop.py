@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from ..io import CHECKPOINT_NAME, CheckpointError, inspect_checkpoint, load_latest, previous_path, save_checkpoint
+from ..io import CHECKPOINT_NAME, inspect_latest, load_latest, previous_path, save_checkpoint
 from ..io.rundir import RunDir
 from .evaluate import evaluate_views
 
@@ -61,10 +61,7 @@ def try_resume(run, rundir: RunDir) -> float:
     ckpt = folder / CHECKPOINT_NAME
     if not (ckpt.exists() or previous_path(ckpt).exists()):
         return 0.0
-    try:
-        header = inspect_checkpoint(ckpt)
-    except (OSError, CheckpointError):  # the newest is missing or damaged: fall back to the previous one
-        header = inspect_checkpoint(previous_path(ckpt))
+    header = inspect_latest(folder)  # the newest good one: a missing or damaged newest falls back to .prev
     tree, step, meta = load_latest(folder, run.like_tree(header["meta"]))
     run.restore(tree, meta)
     return float(meta.get("train_seconds", 0.0))
