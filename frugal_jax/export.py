@@ -38,6 +38,10 @@ def _density(field, x, t):
 
 def density_fn(run, time: float | None = None):
     """(P, 3) -> (P,) density (or SDF) of a run's field; dynamic runs at ``time`` (default 0)."""
+    if hasattr(run, "mesh_function"):  # runs that know their own iso-surface function (SDF runs)
+        if time is not None:
+            raise ValueError("--time is for dynamic runs (waveplanes, kplanes on a scene with times)")
+        return run.mesh_function()
     field = run_field(run)
     t = (0.0 if time is None else float(time)) if getattr(run, "dynamic", False) else None
     if t is None and time is not None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import cameras
 from .data import resolve_data
-from .io import CHECKPOINT_NAME, RunDir, load_latest, inspect_checkpoint, write_png, write_video
+from .io import RunDir, inspect_latest, load_latest, write_png, write_video
 from .io.rundir import read_json
 from .methods import get_method
 from .metrics import cost_of
@@ -65,9 +65,12 @@ def model_size(params) -> tuple[int, int]:
 def render_flops_per_pixel(run) -> float:
     """XLA's FLOP count of one jitted render chunk (with the run's budgets) divided by its rays.
 
-    A run with ``render_field()`` (WavePlanes: its decoded planes, computed once per image) is
-    counted on that field; dynamic runs render at the rays' capture times.
+    A run with ``flops_per_pixel()`` counts itself. A run with ``render_field()`` (WavePlanes: its
+    decoded planes, computed once per image) is counted on that field; dynamic runs render at the
+    rays' capture times.
     """
+    if hasattr(run, "flops_per_pixel"):  # runs with their own renderer (the transient / surface methods)
+        return run.flops_per_pixel()
     from .render.volume import render_rays
     n = run.cfg.eval_chunk
     o = np.asarray(run.rays["origins"][:n])
@@ -155,7 +158,7 @@ def open_run(run_dir: str | Path):
     saved = read_json(config_path)
     run = _build(saved["method"], saved["data"], saved["data_args"], saved["request"])
     folder = run_dir / "checkpoints"
-    header = inspect_checkpoint(folder / CHECKPOINT_NAME)
+    header = inspect_latest(folder)  # the newest good one: ckpt.eqx, else ckpt.prev.eqx
     tree, _, meta = load_latest(folder, run.like_tree(header["meta"]))
     run.restore(tree, meta)
     return run, RunDir(run_dir, resumed=True)

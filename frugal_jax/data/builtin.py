@@ -12,9 +12,9 @@ from .scene import Scene
 from .synthetic import BUILTIN_SCENES, make_dynamic_rig, make_scene, write_scene
 
 #: The on-disk format each built-in scene is stored in (the format its real counterpart uses).
-NATIVE_FORMAT = {"object": "blender", "forward": "llff", "dynamic": "dnerf"}
+NATIVE_FORMAT = {"object": "blender", "forward": "llff", "dynamic": "dnerf", "transient": "transient"}
 #: Views rendered when none are asked for (training views; "dynamic" in "dynerf": rig cameras).
-DEFAULT_VIEWS = {"object": 100, "forward": 24, "dynamic": 50}
+DEFAULT_VIEWS = {"object": 100, "forward": 24, "dynamic": 50, "transient": 5}
 DEFAULT_RIG_CAMERAS, DEFAULT_RIG_FRAMES = 6, 30
 
 

@@ -99,8 +99,8 @@ def render_sdf_rays(field, origins, directions, near, far, n_samples: int, key, 
 
     Returns:
         dict with rgb (B, 3), depth (B,) (expected termination given termination, as ``composite``),
-        opacity (B,), normal (B, 3) (weighted unit gradients), weights, alpha, sdf, t (B, N) and
-        gradients (B, N, 3) (world-space SDF gradients, for the eikonal loss).
+        opacity (B,), normal (B, 3) (weighted unit gradients), weights, alpha, transmittance (before
+        each sample), sdf, t, deltas (B, N), sample_rgb and gradients (B, N, 3) (world-space SDF gradients, for the eikonal loss).
     """
     if n_samples < 1:
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
@@ -126,7 +126,8 @@ def render_sdf_rays(field, origins, directions, near, far, n_samples: int, key, 
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, background)
     normals = safe_normalize(grad).reshape(B, N, 3)
     out.update(normal=jnp.sum(weights[..., None] * normals, axis=1), weights=weights, alpha=alpha,
-               sdf=sdf.reshape(B, N), t=t, gradients=grad.reshape(B, N, 3))
+               transmittance=jnp.exp(excl), sample_rgb=rgb, sdf=sdf.reshape(B, N), t=t, deltas=deltas,
+               gradients=grad.reshape(B, N, 3))
     return out
 
 

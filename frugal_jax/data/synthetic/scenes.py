@@ -30,7 +30,7 @@ from .primitives import Box, Rectangle, Sphere, Torus, random_rotation, rotation
 from .render import render_views
 from .textures import COLOR_IMAGES, Texture
 
-BUILTIN_SCENES = ("object", "forward", "dynamic")
+BUILTIN_SCENES = ("object", "forward", "dynamic", "transient")
 
 OBJECT_RADIUS = 4.0
 OBJECT_CAMERA_ANGLE_X = 0.6911
@@ -371,7 +371,9 @@ def make_scene(name: str, *, width: int = 100, height: int = 100, views: int = 1
         A :class:`~frugal_jax.data.scene.Scene` (fmt "synthetic"; val_ids = test_ids) whose meta holds
         "depth_z" (N, H, W), "normals" (N, H, W, 3), "mesh" (trimesh.Trimesh), "seed" and "spec".
         "dynamic" returns :func:`.dynamic.make_dynamic_scene`'s scene instead (``times`` set; meta
-        "moving_mask", "static_images", "spec_at", "seed", ...; no single GT mesh).
+        "moving_mask", "static_images", "spec_at", "seed", ...; no single GT mesh). "transient" returns
+        :func:`.transient.make_transient_scene`'s lidar transients of the object scene (default 3 test
+        views; ``supersample`` does not apply: its pixel filter averages 4 jittered rays).
     """
     _check_args(name, width, height, views, test_views, supersample)
     if name == "dynamic":
@@ -379,6 +381,11 @@ def make_scene(name: str, *, width: int = 100, height: int = 100, views: int = 1
 
         return make_dynamic_scene(width=width, height=height, views=views, test_views=test_views, seed=seed,
                                   supersample=supersample)
+    if name == "transient":
+        from .transient import make_transient_scene  # imports this module
+
+        return make_transient_scene(width=width, height=height, views=views,
+                                    test_views=3 if test_views is None else test_views, seed=seed)
     n, train_ids, test_ids = _split_ids(name, views, test_views)
     if name == "object":
         spec = object_spec(seed)

@@ -40,7 +40,7 @@ from ... import cameras
 from ...io import to_uint8, write_exr, write_png
 from .._checks import GT_MESH_NAME
 
-WRITER_FORMATS = ("blender", "llff", "dtu", "re10k", "dnerf", "dynerf")
+WRITER_FORMATS = ("blender", "llff", "dtu", "re10k", "dnerf", "dynerf", "transient")
 DNERF_FILE_ORDER = ("train", "test", "val")  # the split a view's file is written under: the first listing it
 #: ffmpeg settings of the DyNeRF videos: H.264 in RGB with quantiser 0, i.e. lossless 8-bit frames.
 VIDEO_CODEC, VIDEO_PIXEL_FORMAT, VIDEO_PARAMS = "libx264rgb", "rgb24", ["-qp", "0", "-preset", "medium"]
@@ -415,6 +415,13 @@ def image_files(scene, fmt: str, out_dir) -> list[tuple[int, Path]]:
     raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
 
 
+def _write_transient(scene, out_dir: Path) -> Path:
+    """TransientNeRF's simulated layout (:func:`frugal_jax.data.transient.write_transient_scene`)."""
+    from ..transient import write_transient_scene
+
+    return write_transient_scene(scene, out_dir)
+
+
 def write_scene(scene, fmt: str, out_dir) -> Path:
     """Write ``scene`` to ``out_dir`` (created) in format ``fmt`` (one of WRITER_FORMATS).
 
@@ -422,7 +429,7 @@ def write_scene(scene, fmt: str, out_dir) -> Path:
         The output folder as a Path.
     """
     writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu, "re10k": write_re10k,
-               "dnerf": write_dnerf, "dynerf": write_dynerf}
+               "dnerf": write_dnerf, "dynerf": write_dynerf, "transient": _write_transient}
     if fmt not in writers:
         raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
     return writers[fmt](scene, Path(out_dir))
