@@ -227,17 +227,26 @@ def ndc_rays(origins, directions, focal_x, focal_y, width, height, near):
     z in [near, inf) maps to [-1, 1). Origins are first moved to the z = near plane.
     The NDC ray is parameterised by t' in [0, 1] from near to infinity.
 
+    Rays parallel to the image plane (|d_z| < 1e-9) have no NDC image; d_z is nudged to +-1e-9 so
+    their NDC origins are huge but finite (far outside [-1, 1]^3), with finite gradients.
+
     Returns:
         NDC origins (..., 3) and NDC directions (..., 3) (not unit).
     """
     xp = _xp(origins, directions)
     ax, ay = 2.0 * focal_x / width, 2.0 * focal_y / height
-    t = (near - origins[..., 2]) / directions[..., 2]
-    o = origins + t[..., None] * directions
-    ox, oy, oz = o[..., 0], o[..., 1], o[..., 2]
     dx, dy, dz = directions[..., 0], directions[..., 1], directions[..., 2]
+    # A ray parallel to the image plane (dz = 0) never reaches z = near: its NDC origin is at
+    # infinity. As in ray_aabb, |dz| < 1e-9 is nudged to +-1e-9 (a huge but finite NDC origin).
+    dz = xp.where(xp.abs(dz) < 1e-9, xp.where(dz < 0, -1e-9, 1e-9), dz)
+    t = (near - origins[..., 2]) / dz
+    ox, oy, oz = origins[..., 0] + t * dx, origins[..., 1] + t * dy, origins[..., 2] + t * dz
     o_ndc = xp.stack([ax * ox / oz, ay * oy / oz, 1.0 - 2.0 * near / oz], axis=-1)
-    d_ndc = xp.stack([ax * (dx / dz - ox / oz), ay * (dy / dz - oy / oz), 2.0 * near / oz], axis=-1)
+    # dx/dz - ox/oz without cancellation: ox dz = o0x dz + t dx dz and oz - t dz = o0z give
+    # (dx o0z - o0x dz) / (dz oz) (the difference of two ~1/dz terms would lose every digit).
+    o0x, o0y, o0z = origins[..., 0], origins[..., 1], origins[..., 2]
+    d_ndc = xp.stack([ax * (dx * o0z - o0x * dz) / (dz * oz), ay * (dy * o0z - o0y * dz) / (dz * oz),
+                      2.0 * near / oz], axis=-1)
     return o_ndc, d_ndc
 
 

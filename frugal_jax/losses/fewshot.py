@@ -246,7 +246,8 @@ def sparse_depth_loss(pred_depth: Float[ArrayLike, "B"], sparse_depth: Float[Arr
     pred = jnp.asarray(pred_depth)
     target = jnp.asarray(sparse_depth)
     m = jnp.asarray(mask, dtype=bool)
-    err = jnp.abs(safe_div(1.0, pred, 1e-8) - safe_div(1.0, target, 1e-8))
+    disparity = lambda d: safe_div(1.0, jnp.maximum(d, 0.0), 1e-8)  # 0 for d <= 1e-8, as documented
+    err = jnp.abs(disparity(pred) - disparity(target))
     return safe_div(jnp.sum(jnp.where(m, err, 0.0)), jnp.sum(m).astype(err.dtype))
 
 

@@ -47,7 +47,9 @@ def mse_to_psnr(mse: ArrayLike, data_range: float = 1.0) -> Float[Array, "..."]:
         PSNR with the shape of ``mse``; ``inf`` where ``mse == 0``.
     """
     mse = jnp.asarray(mse, dtype=jnp.result_type(float, mse))
-    return 10.0 * jnp.log10(data_range**2 / mse)
+    # 20 log10(range) - 10 log10(mse), not log10(range^2 / mse): the gradient of the quotient
+    # form goes through 1 / mse^2, which overflows float32 for mse below ~1e-19.
+    return 20.0 * jnp.log10(jnp.asarray(data_range, mse.dtype)) - 10.0 * jnp.log10(mse)
 
 
 def _channel_mask(mask: ArrayLike, shape: tuple[int, ...]) -> Array:
