@@ -24,14 +24,21 @@ demo: $(STAMP)
 	$(BIN)/frugal-jax train frugalnerf $(DEMO_ARGS) --out $(DEMO_RUNS)/frugalnerf-forward-2v
 	$(BIN)/frugal-jax bench $(DEMO_RUNS)/tensorf-forward-2v $(DEMO_RUNS)/frugalnerf-forward-2v
 
-# The suite runs as three pytest processes: XLA's compiled code piles up in one long-lived
-# process (an abort inside the compilation cache was seen after ~500 tests in one process).
-TEST_GROUPS = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py" \
-              "tests/fields tests/losses tests/render tests/metrics tests/train tests/mesh" \
-              "tests/methods tests/test_cli.py tests/test_sweep.py"
+# The suite runs as four pytest processes in two parallel lanes (one per core of a 2-core CI machine:
+# XLA compiles on one thread). Separate processes also keep XLA's compiled code from piling up (an abort
+# inside the compilation cache was seen after ~500 tests in one process). Each lane logs to
+# .test-logs/ and the logs are printed when both are done.
+LANE_A = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py tests/test_stability.py tests/test_bad_input_cli.py" \
+         "tests/methods tests/test_cli.py tests/test_sweep.py"
+LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train tests/mesh" \
+         "tests/test_notebooks.py"
 
 test: $(STAMP)
-	@for group in $(TEST_GROUPS); do echo "== pytest $$group"; $(BIN)/python -m pytest $$group || exit 1; done
+	@mkdir -p .test-logs
+	@( for g in $(LANE_A); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-a.log 2>&1 & a=$$!; \
+	 ( for g in $(LANE_B); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-b.log 2>&1 & b=$$!; \
+	 wait $$a; ra=$$?; wait $$b; rb=$$?; cat .test-logs/lane-a.log .test-logs/lane-b.log; \
+	 echo "lane a: exit $$ra, lane b: exit $$rb"; test $$ra -eq 0 && test $$rb -eq 0
 
 clean:
-	rm -rf $(VENV) .jax_cache runs
+	rm -rf $(VENV) .jax_cache runs .test-logs
