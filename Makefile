@@ -26,8 +26,9 @@ demo: $(STAMP)
 
 # The suite runs as four pytest processes in two parallel lanes (one per core of a 2-core CI machine:
 # XLA compiles on one thread). Separate processes also keep XLA's compiled code from piling up (an abort
-# inside the compilation cache was seen after ~500 tests in one process). Each lane logs to
-# .test-logs/ and the logs are printed when both are done.
+# inside the compilation cache was seen after ~500 tests in one process). Each lane has its own
+# persistent compilation cache (XLA aborts reading an entry another process is writing), logs to
+# .test-logs/, and the logs are printed when both are done.
 LANE_A = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py tests/test_stability.py tests/test_bad_input_cli.py" \
          "tests/methods tests/test_cli.py tests/test_sweep.py"
 LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train tests/mesh" \
@@ -35,8 +36,10 @@ LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train tests
 
 test: $(STAMP)
 	@mkdir -p .test-logs
-	@( for g in $(LANE_A); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-a.log 2>&1 & a=$$!; \
-	 ( for g in $(LANE_B); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-b.log 2>&1 & b=$$!; \
+	@( export FRUGAL_JAX_TEST_CACHE=$(CURDIR)/.jax_cache/lane-a; \
+	   for g in $(LANE_A); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-a.log 2>&1 & a=$$!; \
+	 ( export FRUGAL_JAX_TEST_CACHE=$(CURDIR)/.jax_cache/lane-b; \
+	   for g in $(LANE_B); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-b.log 2>&1 & b=$$!; \
 	 wait $$a; ra=$$?; wait $$b; rb=$$?; cat .test-logs/lane-a.log .test-logs/lane-b.log; \
 	 echo "lane a: exit $$ra, lane b: exit $$rb"; test $$ra -eq 0 && test $$rb -eq 0
 

@@ -6,5 +6,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
 
-jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+#: The persistent compilation cache of this test process and the processes it starts. make test gives each
+#: of its parallel lanes its own (FRUGAL_JAX_TEST_CACHE): XLA aborts when it reads an entry another
+#: process is still writing.
+TEST_CACHE = os.environ.setdefault("FRUGAL_JAX_TEST_CACHE",
+                                   os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
+jax.config.update("jax_compilation_cache_dir", TEST_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -533,8 +533,7 @@ MESH = ["export-mesh", "{run}", "--resolution", "16"]
 #: id: (damage(run) -> the path the message must name, the fault, the command)
 RUN_CASES = {
     # checkpoints: corrupt, truncated, of another model, of another method
-    "resume-both-checkpoints-damaged": (lambda r: _damage_both(r).with_name("ckpt.prev.eqx"), "truncated: 20 bytes",
-                                        RESUME),
+    "resume-both-checkpoints-damaged": (_damage_both, "no loadable checkpoint", RESUME),  # both named, as render
     "resume-foreign-structure": (_foreign_structure, "structure differs from like_pytree", RESUME),
     "resume-foreign-meta": (_foreign_meta, "meta has no key 'aabb'", RESUME),
     "resume-finished-run-without-checkpoints": (lambda r: shutil.rmtree(r / "checkpoints") or r / "checkpoints",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +54,7 @@ def execute(name: str, workdir: Path, scene_cache: Path, monkeypatch) -> dict:
     """Run notebook ``name`` in ``workdir`` (the kernel inherits this environment); its results.json."""
     monkeypatch.setenv("FRUGAL_JAX_NOTEBOOK_TINY", "1")
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", os.environ["FRUGAL_JAX_TEST_CACHE"])
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # small programs too: most of a tiny run
     monkeypatch.setenv("FRUGAL_JAX_CACHE", str(scene_cache))
     nb = read(name)

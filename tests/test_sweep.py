@@ -194,7 +194,7 @@ def test_tiny_local_sweep_trains_tabulates_and_resumes(tmp_path, monkeypatch, ca
     write_scene(make_scene("object", width=16, height=16, views=4, test_views=1), "blender", tmp_path / "tiny")
     # the training processes: CPU JAX (conftest), the tests' compilation cache, no home-folder scene cache
     monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", os.environ["FRUGAL_JAX_TEST_CACHE"])
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     monkeypatch.setenv("FRUGAL_JAX_CACHE", str(tmp_path / "cache"))
     spec = _write(tmp_path, {"name": "tiny", "methods": {"tensorf": {}}, "scenes": ["tiny"], "seeds": [0, 1],

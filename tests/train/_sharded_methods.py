@@ -20,7 +20,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
-jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
+jax.config.update("jax_compilation_cache_dir", os.environ.get("FRUGAL_JAX_TEST_CACHE", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 from frugal_jax.data import make_scene

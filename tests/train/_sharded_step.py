@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-jax.config.update("jax_compilation_cache_dir", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
+jax.config.update("jax_compilation_cache_dir", os.environ.get("FRUGAL_JAX_TEST_CACHE", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 from frugal_jax.fields.tensorf import TensoRFVM

@@ -18,7 +18,7 @@ STEPS = 100
 
 def _cli(*args):
     env = dict(os.environ, JAX_PLATFORMS="cpu",
-               JAX_COMPILATION_CACHE_DIR=str(Path(__file__).resolve().parents[2] / ".jax_cache"))
+               JAX_COMPILATION_CACHE_DIR=os.environ["FRUGAL_JAX_TEST_CACHE"])
     return subprocess.Popen([sys.executable, "-m", "frugal_jax.cli", *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
