@@ -24,15 +24,15 @@ demo: $(STAMP)
 	$(BIN)/frugal-jax train frugalnerf $(DEMO_ARGS) --out $(DEMO_RUNS)/frugalnerf-forward-2v
 	$(BIN)/frugal-jax bench $(DEMO_RUNS)/tensorf-forward-2v $(DEMO_RUNS)/frugalnerf-forward-2v
 
-# The suite runs as four pytest processes in two parallel lanes (one per core of a 2-core CI machine:
-# XLA compiles on one thread). Separate processes also keep XLA's compiled code from piling up (an abort
-# inside the compilation cache was seen after ~500 tests in one process). Each lane has its own
+# The suite runs as five pytest processes in two parallel lanes (one per core of a 2-core CI machine:
+# XLA compiles on one thread). Separate processes also keep XLA's compiled code from piling up: XLA
+# aborted inside the compilation cache deep in long processes (after ~500 tests; in tests/train's resume
+# test when it ran after tests/fields ... tests/metrics in one process), never in a fresh one. Each lane has its own
 # persistent compilation cache (XLA aborts reading an entry another process is writing), logs to
 # .test-logs/, and the logs are printed when both are done.
 LANE_A = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py tests/test_stability.py tests/test_bad_input_cli.py" \
          "tests/methods tests/test_cli.py tests/test_sweep.py"
-LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train tests/mesh" \
-         "tests/test_notebooks.py"
+LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/mesh" "tests/train" "tests/test_notebooks.py"
 
 test: $(STAMP)
 	@mkdir -p .test-logs
