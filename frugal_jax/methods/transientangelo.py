@@ -97,6 +97,10 @@ class TransientNeRFRun(SurfaceRun):
     name = "transientnerf"
 
 
+#: The image baselines run Transientangelo's SurfaceRun code unchanged (steps, sharding, checkpoints);
+#: only their configs differ. Tests of that code cover them through the method named here.
+SAME_RUN_AS = {"neuralangelo": "transientangelo", "regnerf": "transientangelo", "monosdf": "transientangelo"}
+
 #: name -> (config, run) of the methods of this module, for the registry.
 SURFACE_METHODS = {"transientangelo": (TransientangeloConfig, TransientangeloRun),
                    "neuralangelo": (NeuralangeloConfig, NeuralangeloRun),

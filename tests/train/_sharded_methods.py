@@ -25,6 +25,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 from frugal_jax.data import make_scene
 from frugal_jax.methods import METHODS
+from frugal_jax.methods.transientangelo import SAME_RUN_AS
 
 STEPS, DEVICES, SIZE = 2, 4, 16
 NO_EVENTS_TENSORF = {"upsample_steps": (), "alpha_mask_steps": (), "n_voxel_init": 12 ** 3, "n_voxel_final": 12 ** 3}
@@ -97,7 +98,7 @@ def compare(name: str) -> dict:
 
 def main():
     out = {"n_devices": jax.device_count(), "methods": {}}
-    for name in METHODS:
+    for name in sorted(set(METHODS) - set(SAME_RUN_AS)):
         try:
             out["methods"][name] = compare(name)
         except Exception:  # reported per method by the test

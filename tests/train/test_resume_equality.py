@@ -20,6 +20,7 @@ from frugal_jax import runs
 from frugal_jax.data import make_scene, write_scene
 from frugal_jax.io import inspect_checkpoint, read_curve
 from frugal_jax.methods import METHODS
+from frugal_jax.methods.transientangelo import SAME_RUN_AS
 from frugal_jax.train.loop import Interrupted
 
 STEPS, STOP, EVAL_EVERY, SIZE = 8, 5, 4, 16
@@ -95,7 +96,15 @@ def without_timings(metrics):
     return metrics
 
 
-@pytest.fixture(scope="module", params=sorted(METHODS))
+def test_methods_not_run_share_a_tested_run_class():
+    """The methods left out run a tested method's step and checkpoint code unchanged (other loss weights)."""
+    for name, other in SAME_RUN_AS.items():
+        a, b = METHODS[name][1], METHODS[other][1]
+        for attr in ("train_step", "checkpoint_tree", "checkpoint_meta", "like_tree", "restore"):
+            assert getattr(a, attr) is getattr(b, attr), (name, attr)
+
+
+@pytest.fixture(scope="module", params=sorted(set(METHODS) - set(SAME_RUN_AS)))
 def runs_of(request, scene_dirs, tmp_path_factory):
     """One method's uninterrupted run and its stopped-then-resumed twin: their folders and the stop."""
     method = request.param

@@ -18,6 +18,7 @@ import pytest
 from frugal_jax import cli
 from frugal_jax.data import make_scene, write_scene
 from frugal_jax.methods import METHODS
+from frugal_jax.methods.transientangelo import SAME_RUN_AS
 from frugal_jax.methods.tensorf import TensoRFConfig, TensoRFRun
 from frugal_jax.train.sharding import method_mesh, on_mesh
 
@@ -36,7 +37,15 @@ def sharded():
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("method", sorted(METHODS))
+def test_methods_not_run_share_a_tested_run_class():
+    """The methods left out of the subprocess run a tested method's step and checkpoint code unchanged."""
+    for name, other in SAME_RUN_AS.items():
+        a, b = METHODS[name][1], METHODS[other][1]
+        for attr in ("train_step", "ray_batches", "render_view", "checkpoint_tree", "like_tree", "restore"):
+            assert getattr(a, attr) is getattr(b, attr), (name, attr)
+
+
+@pytest.mark.parametrize("method", sorted(set(METHODS) - set(SAME_RUN_AS)))
 def test_sharded_steps_equal_single_device_steps(sharded, method):
     assert sharded["n_devices"] == 4
     result = sharded["methods"][method]
