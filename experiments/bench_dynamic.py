@@ -47,13 +47,13 @@ SCENES = {"dynamic": (64, 64), "forward": (64, 48)}  # built-in scene -> width, 
 THRESHOLDS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
 
 
-def run_dir(root: Path, scene: str, config: str) -> Path:
-    return root / "runs" / f"{scene}-{config}"
+def run_dir(root: Path, scene: str, config: str, suffix: str = "") -> Path:
+    return root / "runs" / f"{scene}-{config}{suffix}"
 
 
-def run_one(root: Path, scene: str, config: str, steps: int, common: dict) -> dict:
+def run_one(root: Path, scene: str, config: str, steps: int, common: dict, suffix: str = "") -> dict:
     """Train one configuration with the CLI in its own process (or read its finished metrics)."""
-    out = run_dir(root, scene, config)
+    out = run_dir(root, scene, config, suffix)
     if (out / "metrics.json").is_file():
         return json.loads((out / "metrics.json").read_text())
     method, extra = CONFIGS[config][:2]
@@ -131,9 +131,10 @@ def compression_sweep(run: Path, out: Path, thresholds=THRESHOLDS) -> list[dict]
     return rows
 
 
-def split_scores(run: Path, out: Path | None = None) -> dict:
-    """The static / dynamic split of a dynamic run, scored against the exact scene (all test views);
-    with ``out``, also its picture and table there."""
+def split_scores(run: Path, out: Path | None = None, reduce: str = "identity") -> dict:
+    """The static / dynamic split of a dynamic run (``reduce``: see ``PlaneRun.static_field``; the
+    paper's zeroed space-time coefficients by default), scored against the exact scene (all test
+    views); with ``out``, also its picture and table there."""
     from frugal_jax import runs
     from frugal_jax.data.synthetic.dynamic import make_dynamic_scene
     from frugal_jax.metrics.split import static_split_scores
@@ -144,7 +145,7 @@ def split_scores(run: Path, out: Path | None = None) -> dict:
     exact = make_dynamic_scene(width=w, height=h, views=len(scene.train_ids), test_views=len(scene.test_ids))
     if not np.allclose(exact.images[scene.test_ids], scene.images[scene.test_ids], atol=1.5 / 255):
         raise RuntimeError(f"{run}: the regenerated scene does not match the trained one's test views")
-    still_field = trained.static_field()
+    still_field = trained.static_field(reduce)
     full, still = [], []
     for v in scene.test_ids:
         full.append(trained.render_view(int(v))["rgb"])

@@ -33,6 +33,9 @@ DYNAMIC_AXES = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
 STATIC_AXES = ((0, 1), (0, 2), (1, 2))
 #: Feature fusion schemes (WavePlanes): Hadamard product, zero-value-masked and zero-value-averaged products.
 FUSIONS = ("hp", "zmm", "zam")
+#: How the static part replaces each space-time plane: by the identity (the WavePlanes paper: every
+#: space-time coefficient zeroed) or by the plane's own median / mean over time (see :func:`time_reduced`).
+STATIC_REDUCTIONS = ("identity", "median", "mean")
 
 
 def plane_axes(dynamic: bool) -> tuple:
@@ -199,11 +202,37 @@ class PlaneField(eqx.Module):
         ids = time_plane_ids(self.axes)
         return sum(jnp.mean(jnp.abs(1.0 - s[i])) for s in self.planes for i in ids)
 
-    def static_only(self) -> "PlaneField":
-        """The same field with its space-time planes set to the identity (ones): the static part."""
+    def static_only(self, reduce: str = "identity") -> "PlaneField":
+        """The static part: the same field with every space-time plane made constant in time by
+        :func:`time_reduced` (``"identity"``: ones, the papers' split)."""
         ids = set(time_plane_ids(self.axes))
-        planes = tuple(tuple(jnp.ones_like(p) if i in ids else p for i, p in enumerate(s)) for s in self.planes)
+        planes = tuple(tuple(time_reduced(p, reduce) if i in ids else p for i, p in enumerate(s)) for s in self.planes)
         return eqx.tree_at(lambda f: f.planes, self, planes)
+
+
+def check_static_reduction(reduce: str) -> str:
+    if reduce not in STATIC_REDUCTIONS:
+        raise ValueError(f"unknown static split {reduce!r}; use one of {STATIC_REDUCTIONS}")
+    return reduce
+
+
+def time_reduced(plane, reduce: str):
+    """A space-time plane (n_space, n_time, F) replaced by a plane constant along time.
+
+    ``"identity"`` gives ones. ``"median"`` and ``"mean"`` give each (space point, feature)'s
+    median or mean over time. Why not only the identity: a product of planes has a gauge
+    freedom. A space-time plane may carry a factor constant in time (say 0.7 on the xt plane
+    at some x) that the space planes compensate (1 / 0.7 on xy at that x); the full field is the
+    same, but setting that plane to 1 rescales every static point at that x. The temporal
+    median is gauge-free: it keeps time-constant factors, so content that never moves renders
+    as in the full field, and it takes the value a plane holds most of the time, so content that
+    passes a point only briefly is dropped.
+    """
+    check_static_reduction(reduce)
+    if reduce == "identity":
+        return jnp.ones_like(plane)
+    stat = jnp.median if reduce == "median" else jnp.mean
+    return jnp.broadcast_to(stat(plane, axis=1, keepdims=True), plane.shape)
 
 
 def init_planes(axes, resolution, n_features: int, key, space_range=(0.1, 0.5)):

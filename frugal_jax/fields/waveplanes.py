@@ -9,8 +9,10 @@ two feature planes per plane: the *fine* one from all levels and the *coarse* on
 (half the size) without the finest detail level; their fused features are concatenated.
 
 Space-time planes hold the coefficients of (plane - 1): zero coefficients decode to the
-identity plane 1, so zeroing every space-time coefficient leaves the static scene
-(:meth:`WavePlanes.static_only`), and an L1 penalty on them prefers a static explanation.
+identity plane 1, so zeroing every space-time coefficient leaves what the space planes
+explain (the paper's static split, :meth:`WavePlanes.static_only`), and an L1 penalty on them
+prefers a static explanation. The split can also replace each decoded space-time plane by its
+median over time, which is free of the product's gauge (:func:`.planes.time_reduced`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import wavelets
-from .planes import LinearDecoder, PlaneField, check_fusion, plane_axes, time_plane_ids
+from .planes import LinearDecoder, PlaneField, check_fusion, check_static_reduction, plane_axes, time_plane_ids
 
 #: The code's ``coef_scaler`` for J detail levels, in wavedec2 order (cA, coarsest detail, ..., finest).
 DEFAULT_LEVEL_SCALES = {1: (1.0, 0.4), 2: (1.0, 0.6, 0.4), 3: (1.0, 0.8, 0.6, 0.4), 4: (1.0, 0.8, 0.6, 0.4, 0.2)}
@@ -178,9 +180,13 @@ class WavePlanes(eqx.Module):
         ids = time_plane_ids(self.axes)
         return [c for i in ids for detail in self.coefficients(i)[1:] for c in detail]
 
-    def static_only(self) -> "WavePlanes":
-        """The same field with every space-time coefficient zeroed: space-time planes become the
-        identity, leaving the part of the scene the space planes explain (WavePlanes' static split)."""
+    def static_only(self, reduce: str = "identity"):
+        """The static part. ``"identity"``: the same WavePlanes with every space-time coefficient
+        zeroed, so the space-time planes become the identity (the paper's split). ``"median"`` /
+        ``"mean"``: the decoded :class:`PlaneField` with each space-time plane replaced by its
+        median / mean over time (:func:`.planes.time_reduced`)."""
+        if check_static_reduction(reduce) != "identity":
+            return self.decode().static_only(reduce)
         ids = set(time_plane_ids(self.axes))
         coeffs = tuple(jax.tree_util.tree_map(jnp.zeros_like, c) if i in ids else c
                        for i, c in enumerate(self.coeffs))

@@ -23,6 +23,7 @@ import numpy as np
 import optax
 
 from ..data.scene import Scene
+from ..fields.planes import check_static_reduction
 from ..fields.waveplanes import WavePlanes
 from ..io import write_png
 from ..io.compressed import load_compressed, raw_bytes, save_compressed
@@ -69,6 +70,7 @@ class WavePlanesConfig:
     weight_threshold: float = 1e-4
     budget_margin: float = 1.3
     compress_threshold: float = 0.1
+    static_split: str = "median"  # space-time planes in the static render: "median" / "mean" over time, or "identity"
     eval_chunk: int = 4096
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -200,6 +202,7 @@ class PlaneRun:
     def __init__(self, cfg, scene: Scene):
         self.cfg, self.scene = cfg, scene
         self.dynamic = scene.times is not None
+        check_static_reduction(cfg.static_split)
         self.mesh = method_mesh(cfg.devices, batch_rays=cfg.batch_rays)
         table = ray_table(scene, scene.train_ids)
         rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
@@ -291,13 +294,15 @@ class PlaneRun:
         """The field the renderer evaluates (WavePlanes' planes decoded once)."""
         return planes_of(self.state.params)
 
-    def static_field(self):
-        """The trained field with its space-time part set to the identity (the static scene)."""
-        return self.state.params.static_only()
+    def static_field(self, reduce: str | None = None):
+        """The static part of the trained field: each space-time plane replaced by its median over time
+        (``reduce``, default the config's ``static_split``; ``"identity"`` zeroes every space-time
+        coefficient, the paper's split; see :func:`frugal_jax.fields.planes.time_reduced`)."""
+        return self.state.params.static_only(self.cfg.static_split if reduce is None else reduce)
 
     def extra_renders(self, rundir, views) -> None:
-        """The coefficient planes (WavePlanes) and, for dynamic runs, the static render (space-time part
-        removed) and |full - static| per test view."""
+        """The coefficient planes (WavePlanes) and, for dynamic runs, the static render
+        (:meth:`static_field`) and |full - static| per test view."""
         if hasattr(self.state.params, "coefficients"):
             plot_coefficients(self.state.params, rundir.file("renders", "coefficients.png"),
                               title=f"|wavelet coefficients| ({self.cfg.wavelet}, {self.cfg.levels} levels)")

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 def pooled_masked_psnr(pred, gt, mask) -> float:
     """PSNR of the squared error pooled over every masked pixel (and channel) of every view."""
     mse = float(np.mean(((pred - gt) ** 2)[mask]))
@@ -30,7 +29,10 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
         dict with ``still_psnr`` (static vs full render off the mask), ``moving_psnr_static_gt`` and
         ``moving_psnr_full_gt`` (static render on the mask against each ground truth),
         ``moving_absent`` (fraction of masked pixels whose static render is closer to the static
-        ground truth than to the full one) and ``moving_fraction`` (masked share of the pixels).
+        ground truth than to the full one), ``moving_rendered`` (fraction of masked pixels whose full
+        render is closer to the full ground truth than to the static one: the moving object is
+        there to remove), ``moving_absent_where_rendered`` (``moving_absent`` over those pixels only)
+        and ``moving_fraction`` (masked share of the pixels).
     """
     s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
     sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
@@ -41,7 +43,11 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
         out["moving_psnr_static_gt"] = pooled_masked_psnr(s, sg, m)
         out["moving_psnr_full_gt"] = pooled_masked_psnr(s, fg, m)
         closer = np.sum((s - sg) ** 2, -1) < np.sum((s - fg) ** 2, -1)
+        rendered = m & (np.sum((f - fg) ** 2, -1) < np.sum((f - sg) ** 2, -1))
         out["moving_absent"] = float(closer[m].mean())
+        out["moving_rendered"] = float(rendered.sum() / m.sum())
+        out["moving_absent_where_rendered"] = float(closer[rendered].mean()) if rendered.any() else None
     else:
-        out.update(moving_psnr_static_gt=None, moving_psnr_full_gt=None, moving_absent=None)
+        out.update(moving_psnr_static_gt=None, moving_psnr_full_gt=None, moving_absent=None, moving_rendered=None,
+                   moving_absent_where_rendered=None)
     return out

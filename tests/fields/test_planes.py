@@ -2,6 +2,7 @@
 
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 import pywt
 
 from frugal_jax.fields.planes import (DYNAMIC_AXES, LinearDecoder, PlaneField, fuse, kplanes_field,
-                                      space_plane_ids, time_plane_ids)
+                                      space_plane_ids, time_plane_ids, time_reduced)
 from frugal_jax.fields.waveplanes import WavePlanes, decode_plane, encode_plane, level_scales
 from frugal_jax.math import trunc_exp
 
@@ -136,3 +137,45 @@ def test_kplanes_multiscale_space_only():
     assert f.features(x, jnp.zeros(3)).shape == (3, 6)
     with pytest.raises(ValueError, match="needs times"):
         f.features(x)
+
+
+@pytest.mark.parametrize("reduce", ["median", "mean"])
+def test_time_reduced_planes_against_numpy(reduce):
+    plane = jax.random.normal(jax.random.PRNGKey(3), (5, 7, 3))
+    ref = getattr(np, reduce)(np.asarray(plane, np.float64), axis=1, keepdims=True)
+    np.testing.assert_allclose(time_reduced(plane, reduce), np.broadcast_to(ref, plane.shape), atol=1e-6)
+    np.testing.assert_array_equal(time_reduced(plane, "identity"), np.ones(plane.shape))
+    with pytest.raises(ValueError, match="unknown static split"):
+        time_reduced(plane, "zero")
+
+
+def test_median_static_split_is_gauge_free():
+    """A time-constant factor moved from the xy plane into the xt plane leaves the full field and its
+    median static part unchanged; the identity split rescales the static content by that factor."""
+    f = kplanes_field(BOX, (6, 6, 6, 8), key=jax.random.PRNGKey(0), n_features=3, multiscale=(1,),
+                      decoder_width=8, decoder_layers=1)
+    key = jax.random.PRNGKey(1)
+    xy, xz, xt, yz, yt, zt = (p + 0.3 * jax.random.normal(k, p.shape) for p, k in zip(f.planes[0], jax.random.split(key, 6)))
+    c = jnp.asarray([0.6, 1.3, 2.0])  # a factor per feature, constant in time (and space, so that it
+    # commutes with bilinear interpolation)
+    base = eqx.tree_at(lambda g: g.planes, f, ((xy, xz, xt, yz, yt, zt),))
+    moved = eqx.tree_at(lambda g: g.planes, f, ((xy / c, xz, xt * c, yz, yt, zt),))
+    x = jax.random.uniform(jax.random.PRNGKey(2), (64, 3), minval=-0.9, maxval=0.9)
+    t = jax.random.uniform(jax.random.PRNGKey(4), (64,))
+    np.testing.assert_allclose(moved.features(x, t), base.features(x, t), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(moved.static_only("median").features(x, t), base.static_only("median").features(x, t),
+                               rtol=1e-5, atol=1e-6)
+    assert np.abs(moved.static_only().features(x, t) - base.static_only().features(x, t)).max() > 1e-2
+
+
+def test_waveplanes_time_median_split_keeps_space_planes():
+    f = WavePlanes(BOX, (16, 16, 16, 8), key=jax.random.PRNGKey(0), n_features=4, levels=2, wavelet="db2",
+                   decoder_width=8, decoder_layers=1)
+    moved = jax.tree_util.tree_map(lambda x: x + 0.05 * jnp.cos(jnp.arange(x.size).reshape(x.shape)), f)
+    still, planes = moved.static_only("median"), moved.decode().planes
+    assert isinstance(still, PlaneField)
+    for scale, ref in zip(still.planes, planes):
+        for i in space_plane_ids(DYNAMIC_AXES):
+            np.testing.assert_array_equal(scale[i], ref[i])
+        for i in time_plane_ids(DYNAMIC_AXES):
+            np.testing.assert_allclose(scale[i], np.broadcast_to(np.median(ref[i], axis=1, keepdims=True), ref[i].shape))

@@ -12,7 +12,7 @@ from frugal_jax.data.synthetic import make_dynamic_rig
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
 from frugal_jax.metrics.split import static_split_scores
-from frugal_jax.methods.waveplanes import WavePlanesConfig, warmup_cosine
+from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
 TINY = {"batch_rays": 128, "resolution": (16, 16, 16, 8), "n_samples": 32, "occupancy_resolution": 16,
@@ -58,6 +58,11 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     still = run.render_view(v, field=run.static_field())["rgb"]
     np.testing.assert_allclose(read_png(out / "renders" / f"test_{v:03d}.png"), np.clip(full, 0, 1), atol=1 / 255)
     assert np.abs(full - still).max() > 0  # the space-time part contributes after training
+    # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
+    zeroed = run.static_field("identity")
+    assert isinstance(zeroed, WavePlanes) and all(
+        float(np.abs(c).max()) == 0.0 for i in (2, 4, 5) for c in jax.tree_util.tree_leaves(zeroed.coeffs[i]))
+    assert np.abs(run.render_view(v, field=zeroed)["rgb"] - still).max() > 0
     with pytest.raises(ValueError, match="time must be in"):
         run.render_view(v, time=1.5)
     # the box is frozen: rays are clipped to it, so an optimised box would drift and shrink
@@ -118,6 +123,9 @@ def test_config_defaults_schedule_and_refusals(scene_dir):
         WavePlanes(np.array([[-1.0] * 3, [1.0] * 3]), (8, 8, 8, 8), key=jax.random.PRNGKey(0), fusion="add")
     with pytest.raises(ValueError, match="unknown preset"):
         WavePlanesConfig.for_scene(scene, preset="quick")
+    assert cfg.static_split == "median"
+    with pytest.raises(ValueError, match="unknown static split"):
+        WavePlanesRun(WavePlanesConfig.for_scene(scene, steps=2, preset="fast", static_split="zero"), scene)
 
 
 def test_split_scores_on_exact_images():
@@ -127,6 +135,10 @@ def test_split_scores_on_exact_images():
     assert ok["still_psnr"] == np.inf and ok["moving_absent"] == 1.0 and ok["moving_psnr_static_gt"] == np.inf
     wrong = static_split_scores(full, full, still, full, mask)  # moving objects left in the "static" render
     assert wrong["moving_absent"] == 0.0 and wrong["moving_psnr_full_gt"] == np.inf
+    assert ok["moving_rendered"] == wrong["moving_rendered"] == 1.0
+    assert ok["moving_absent_where_rendered"] == 1.0 and wrong["moving_absent_where_rendered"] == 0.0
+    blind = static_split_scores(still, still, still, full, mask)  # a full render that never shows the objects
+    assert blind["moving_rendered"] == 0.0 and blind["moving_absent_where_rendered"] is None
     assert 0 < ok["moving_fraction"] < 0.5
 
 

@@ -193,19 +193,20 @@ def dynamic_spec(seed: int = 0, t: float = 0.0, moving: bool = True) -> SceneSpe
                      layout.lights, ambient=layout.ambient, background=np.ones(3), seed=int(seed))
 
 
-def moving_ids(spec: SceneSpec) -> np.ndarray:
-    """Indices into ``spec.shapes`` of the moving objects (labels in :data:`MOVING_LABELS`)."""
-    return np.array([i for i, label in enumerate(spec.labels) if label in MOVING_LABELS], dtype=np.int64)
+def moving_ids(spec: SceneSpec, labels=MOVING_LABELS) -> np.ndarray:
+    """Indices into ``spec.shapes`` of the moving objects (those of ``labels``, default all of them)."""
+    return np.array([i for i, label in enumerate(spec.labels) if label in labels], dtype=np.int64)
 
 
-def moving_first_hits(spec: SceneSpec, K, c2w, height: int, width: int, supersample: int = 2) -> np.ndarray:
+def moving_first_hits(spec: SceneSpec, K, c2w, height: int, width: int, supersample: int = 2,
+                      labels=MOVING_LABELS) -> np.ndarray:
     """(H, W) bool: some sub-pixel ray of the pixel (the grid :func:`.render.render_view` uses) first hits
-    a moving object of ``spec``."""
+    a moving object of ``spec`` (one of ``labels``, default any)."""
     k = int(supersample)
     uv = cameras.pixel_centers(height, width)[:, :, None, :] - 0.5 + subpixel_offsets(k)
     o, d = cameras.pixel_rays(np.asarray(K, np.float64), np.asarray(c2w, np.float64), uv)
     hits = trace(spec, o, d)
-    return np.isin(hits.shape_id, moving_ids(spec)).reshape(height, width, k * k).any(axis=2)
+    return np.isin(hits.shape_id, moving_ids(spec, labels)).reshape(height, width, k * k).any(axis=2)
 
 
 def hemisphere_poses(n: int, rng, radius: float = OBJECT_RADIUS) -> np.ndarray:
