@@ -14,6 +14,7 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
 
     python experiments/bench_fewshot.py            # the full grid (hours on 2 CPU cores)
     python experiments/bench_fewshot.py --quick    # forward 2-view ablations + object 2-view
+    python experiments/bench_fewshot.py --views 3 4 --scenes forward --only tensorf frugalnerf
 """
 
 from __future__ import annotations
@@ -144,10 +145,10 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     plt.close(fig)
 
 
-def plan(quick: bool, views_list) -> list[tuple[str, int, str]]:
+def plan(quick: bool, views_list, scenes=tuple(SCENES)) -> list[tuple[str, int, str]]:
     if quick:
         return ([("forward", 2, c) for c in CONFIGS] + [("object", 2, c) for c in ("tensorf", "frugalnerf")])
-    return [(s, v, c) for s in SCENES for v in views_list for c in CONFIGS]
+    return [(s, v, c) for s in scenes for v in views_list for c in CONFIGS]
 
 
 def main(argv=None) -> None:
@@ -155,6 +156,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="experiments/results/fewshot")
     p.add_argument("--quick", action="store_true", help="forward 2-view ablations and object 2-view only")
     p.add_argument("--views", type=int, nargs="+", default=[2, 3, 4])
+    p.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)
@@ -162,7 +164,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
-    keys = [k for k in plan(args.quick, args.views) if args.only is None or k[2] in args.only]
+    keys = [k for k in plan(args.quick, args.views, args.scenes) if args.only is None or k[2] in args.only]
     results = {k: run_one(root, *k, args.width, args.height, args.steps) for k in keys}
     rows = table_rows(results)
     write_tables(rows, root)

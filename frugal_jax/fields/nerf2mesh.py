@@ -41,15 +41,18 @@ class Nerf2MeshField(eqx.Module):
     def __init__(self, aabb, *, key, n_levels: int = 16, log2_table_size: int = 19, base_resolution: int = 16,
                  max_resolution: int = 2048, density_width: int = 32, density_layers: int = 2,
                  color_width: int = 64, color_layers: int = 3, specular_width: int = 32, specular_layers: int = 2,
-                 specular_dim: int = 3):
+                 specular_dim: int = 3, density_bias: float = 0.0):
         """Args: the (2, 3) box; key; the hash grids' levels, table size and resolutions (shared by
-        both grids); widths and layer counts of the density, colour and specular MLPs; specular_dim."""
+        both grids); widths and layer counts of the density, colour and specular MLPs; specular_dim;
+        density_bias, the initial bias of the density MLP's output (sigma starts near exp(bias))."""
         keys = jax.random.split(key, 5)
         grid = dict(n_levels=n_levels, log2_table_size=log2_table_size, base_resolution=base_resolution,
                     max_resolution=max_resolution)
         self.density_grid = HashGrid(aabb, key=keys[0], features_per_level=1, **grid)
         self.color_grid = HashGrid(aabb, key=keys[1], features_per_level=2, **grid)
-        self.density_mlp = MLP(3 + self.density_grid.out_size, density_width, 1, density_layers, key=keys[2])
+        density = MLP(3 + self.density_grid.out_size, density_width, 1, density_layers, key=keys[2])
+        self.density_mlp = eqx.tree_at(lambda m: m.layers[-1].bias, density,
+                                       density.layers[-1].bias + jnp.float32(density_bias))
         self.color_mlp = MLP(3 + self.color_grid.out_size, color_width, 3 + specular_dim, color_layers, key=keys[3])
         specular = MLP(3 + specular_dim, specular_width, 3, specular_layers, key=keys[4])
         # Specular starts dark (sigmoid(-3) = 0.05): with both terms near sigmoid(0) = 0.5 the sum sits

@@ -109,6 +109,7 @@ class SurfaceConfig:
     background: float = 0.0
     mcubes_resolution: int = 256
     density_threshold: float = 50.0
+    density_bias: float = 0.0  # density field only: initial sigma near exp(density_bias) per metre
     eval_chunk: int = 2048
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -144,15 +145,16 @@ class SurfaceConfig:
     @classmethod
     def fast_settings(cls, scene: Scene, steps: int) -> dict:
         """CPU settings: 8 hash levels (2^15 entries) up to 4 x the image size, 256 rays of 96
-        samples, 2 unseen patches, the level schedule and warm-up over the first 30 % / 10 %, and
-        the HDR transient loss also on bins pooled 16 at a time (weight 1): in a few thousand steps
-        the fine loss alone lets surfaces that start away from the measured depth fade instead
-        of move (measured on the built-in scene: 2 views, 150 steps, test PSNR 12.8 dB without,
-        19.1 dB with)."""
+        samples, 2 unseen patches, the level schedule and the learning-rate warm-up both over the
+        first 30 % of the run, and the HDR transient loss also on bins pooled 16 at a time
+        (weight 1): in a few thousand steps the fine loss alone lets surfaces that start away
+        from the measured depth fade instead of move (measured on the built-in scene: 2 views,
+        150 steps, test PSNR 12.8 dB without, 19.1 dB with). With a 10 % warm-up Transientangelo's
+        surface faded out within 50 steps from 5 views (500 steps: transient IoU 0; 0.51 at 30 %)."""
         top = 4 * max(scene.width, scene.height)
         return {"n_levels": 8, "log2_table_size": 15, "base_resolution": 16, "max_resolution": max(top, 32),
                 "start_level": 2, "level_update_steps": max(1, round(0.3 * steps / 6)),
-                "warmup_steps": max(1, round(0.1 * steps)), "batch_rays": 256, "n_samples": 96, "n_patches": 2,
+                "warmup_steps": max(1, round(0.3 * steps)), "batch_rays": 256, "n_samples": 96, "n_patches": 2,
                 "mcubes_resolution": 128, "eval_chunk": 1024, "w_coarse_transient": 1.0}
 
 
@@ -176,7 +178,7 @@ def build_field(cfg: SurfaceConfig, aabb, key):
     if cfg.field == "sdf":
         return SDFField(aabb, key=key, features_per_level=cfg.features_per_level, init_variance=cfg.init_variance,
                         **grid)
-    return Nerf2MeshField(aabb, key=key, **grid)
+    return Nerf2MeshField(aabb, key=key, density_bias=cfg.density_bias, **grid)
 
 
 def build_objective(cfg: SurfaceConfig) -> dict:

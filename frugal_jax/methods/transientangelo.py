@@ -14,7 +14,8 @@ supervision and loss weights, taken from Transientangelo's configs for simulated
   (0.05) priors from the transients: log-matched-filter depth, finite-difference normals, masked
   to pixels with signal.
 * **transientnerf** (``transient-nerf-blender.yaml``): a hash-grid density field, the HDR transient
-  loss and space carving 7e-3, AdamW lr 1e-3; its mesh is the density's level 50.
+  loss and space carving 7e-3, AdamW lr 1e-3 (1e-2 in the fast preset); its mesh is the density's
+  level 50. Its density starts near exp(-4) per metre, so the pulse reaches the surface at step 0.
 """
 
 from __future__ import annotations
@@ -75,6 +76,16 @@ class TransientNeRFConfig(SurfaceConfig):
     w_weight_variance: float = 0.0
     w_sparsity: float = 0.0
     w_eikonal: float = 0.0
+    # sigma starts near exp(-4) = 0.018 per metre. At the MLP's zero bias (sigma near 1) the 4 m between
+    # near and far absorb the pulse before it reaches the surface, and the loss stays flat (built-in
+    # scene, 2 views, 10 ppp, 500 fast steps at lr 1e-2: transient IoU 4e-6 at bias 0, 0.30 at -4).
+    density_bias: float = -4.0
+
+    @classmethod
+    def fast_settings(cls, scene, steps: int) -> dict:
+        """SurfaceConfig's CPU settings with Transientangelo's lr 1e-2: at the code's 1e-3 the density
+        field hardly moves in a few hundred steps (same run as above: transient IoU 0.013 at 1e-3)."""
+        return {**SurfaceConfig.fast_settings(scene, steps), "lr": 1e-2}
 
 
 class TransientangeloRun(SurfaceRun):

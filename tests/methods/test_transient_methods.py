@@ -75,6 +75,18 @@ def test_photon_level_sets_the_reflectivity_weight_and_noisy_targets(scene):
         scene.meta["transients"])[train].sum() / (len(train) * 144), rel=0.5)
 
 
+def test_transientnerf_starts_transparent_and_trains_at_transientangelos_rate_when_fast(scene):
+    import jax
+    cls, run_cls = get_method("transientnerf")
+    paper, fast = cls.for_scene(scene), cls.for_scene(scene, steps=10, preset="fast")
+    assert (paper.lr, fast.lr, paper.density_bias) == (1e-3, 1e-2, -4.0)
+    run = run_cls(cls.for_scene(scene, steps=1, preset="fast", **TINY), scene)
+    x = jax.random.uniform(jax.random.PRNGKey(0), (256, 3), minval=-1.0, maxval=1.0)
+    sigma = np.asarray(run.state.params.density(x))
+    # the grid's features start near 0, so the density MLP's output sits near its bias: sigma ~ exp(-4)
+    assert np.all(sigma > 0) and abs(float(np.median(np.log(sigma))) + 4.0) < 0.5
+
+
 def test_regnerf_sample_space_annealing():
     from frugal_jax.methods.surface import annealed_bounds
     near, far = np.array([2.0]), np.array([6.0])
