@@ -75,6 +75,9 @@ class WavePlanesConfig:
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
 
+    def __post_init__(self):
+        check_static_reduction(self.static_split)
+
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):
         """The code's config for this scene (static scenes get three planes), scaled to ``steps``;
@@ -202,7 +205,6 @@ class PlaneRun:
     def __init__(self, cfg, scene: Scene):
         self.cfg, self.scene = cfg, scene
         self.dynamic = scene.times is not None
-        check_static_reduction(cfg.static_split)
         self.mesh = method_mesh(cfg.devices, batch_rays=cfg.batch_rays)
         table = ray_table(scene, scene.train_ids)
         rays = {k: jnp.asarray(table[k]) for k in ("origins", "directions", "rgb")}
