@@ -131,13 +131,11 @@ def compression_sweep(run: Path, out: Path, thresholds=THRESHOLDS) -> list[dict]
     return rows
 
 
-def split_scores(run: Path, out: Path | None = None, reduce: str = "identity") -> dict:
-    """The static / dynamic split of a dynamic run (``reduce``: see ``PlaneRun.static_field``; the
-    paper's zeroed space-time coefficients by default), scored against the exact scene (all test
-    views); with ``out``, also its picture and table there."""
+def open_with_exact_scene(run: Path):
+    """A trained dynamic run and the exact built-in scene regenerated for it (static images and
+    moving masks), checked against the run's test views."""
     from frugal_jax import runs
     from frugal_jax.data.synthetic.dynamic import make_dynamic_scene
-    from frugal_jax.metrics.split import static_split_scores
 
     trained, _ = runs.open_run(run)
     scene = trained.scene
@@ -145,6 +143,17 @@ def split_scores(run: Path, out: Path | None = None, reduce: str = "identity") -
     exact = make_dynamic_scene(width=w, height=h, views=len(scene.train_ids), test_views=len(scene.test_ids))
     if not np.allclose(exact.images[scene.test_ids], scene.images[scene.test_ids], atol=1.5 / 255):
         raise RuntimeError(f"{run}: the regenerated scene does not match the trained one's test views")
+    return trained, exact
+
+
+def split_scores(run: Path, out: Path | None = None, reduce: str = "identity") -> dict:
+    """The static / dynamic split of a dynamic run (``reduce``: see ``PlaneRun.static_field``; the
+    paper's zeroed space-time coefficients by default), scored against the exact scene (all test
+    views); with ``out``, also its picture and table there."""
+    from frugal_jax.metrics.split import static_split_scores
+
+    trained, exact = open_with_exact_scene(run)
+    scene = trained.scene
     still_field = trained.static_field(reduce)
     full, still = [], []
     for v in scene.test_ids:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_dynamic import SCENES, run_dir, run_one
+from bench_dynamic import open_with_exact_scene, run_dir, run_one
 from benchlib import plot_image_grid, write_csv
 
 COMMON = {"batch_rays": 1024, "ndc_samples": 64}
@@ -52,16 +52,11 @@ def absent_where_rendered(still, full, static_gt, full_gt, mask) -> tuple[float,
 
 def score_run(run: Path, reductions) -> tuple[list[dict], dict]:
     """Rows of scores per reduction, and the renders {name: (N, H, W, 3)} of the first 3 test views."""
-    from frugal_jax import runs
-    from frugal_jax.data.synthetic.dynamic import make_dynamic_scene
+    from frugal_jax.metrics import psnr
     from frugal_jax.metrics.split import static_split_scores
 
-    trained, _ = runs.open_run(run)
-    scene, ids = trained.scene, trained.scene.test_ids
-    w, h = SCENES["dynamic"]
-    exact = make_dynamic_scene(width=w, height=h, views=len(scene.train_ids), test_views=len(ids))
-    if not np.allclose(exact.images[ids], scene.images[ids], atol=1.5 / 255):
-        raise RuntimeError(f"{run}: the regenerated scene does not match the trained one's test views")
+    trained, exact = open_with_exact_scene(run)
+    ids = trained.scene.test_ids
     gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
     per_object = object_masks(exact, ids)
     full = np.clip(np.stack([trained.render_view(int(v))["rgb"] for v in ids]), 0, 1)
@@ -70,8 +65,8 @@ def score_run(run: Path, reductions) -> tuple[list[dict], dict]:
         field = trained.static_field(reduce)
         still = np.clip(np.stack([trained.render_view(int(v), field=field)["rgb"] for v in ids]), 0, 1)
         s = static_split_scores(still, full, gt_static, gt, mask)
-        row = {"run": run.name, "steps": trained.step, "psnr": float(np.mean([
-                   -10 * np.log10(np.mean((full[i] - gt[i]) ** 2)) for i in range(len(ids))])),
+        row = {"run": run.name, "steps": trained.step,
+               "psnr": float(np.mean([psnr(f, g) for f, g in zip(full, gt)])),
                "split": reduce, "still_psnr": s["still_psnr"], "moving_rendered": s["moving_rendered"],
                "absent": s["moving_absent_where_rendered"]}
         for label, m in per_object.items():
