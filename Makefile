@@ -38,9 +38,9 @@ LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/mesh" "test
 test: $(STAMP)
 	@mkdir -p .test-logs
 	@( export FRUGAL_JAX_TEST_CACHE=$(CURDIR)/.jax_cache/lane-a; \
-	   for g in $(LANE_A); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-a.log 2>&1 & a=$$!; \
+	   for g in $(LANE_A); do echo "== pytest $$g"; $(BIN)/python -m pytest --durations=8 $$g || exit 1; done ) > .test-logs/lane-a.log 2>&1 & a=$$!; \
 	 ( export FRUGAL_JAX_TEST_CACHE=$(CURDIR)/.jax_cache/lane-b; \
-	   for g in $(LANE_B); do echo "== pytest $$g"; $(BIN)/python -m pytest $$g || exit 1; done ) > .test-logs/lane-b.log 2>&1 & b=$$!; \
+	   for g in $(LANE_B); do echo "== pytest $$g"; $(BIN)/python -m pytest --durations=8 $$g || exit 1; done ) > .test-logs/lane-b.log 2>&1 & b=$$!; \
 	 wait $$a; ra=$$?; wait $$b; rb=$$?; cat .test-logs/lane-a.log .test-logs/lane-b.log; \
 	 echo "lane a: exit $$ra, lane b: exit $$rb"; test $$ra -eq 0 && test $$rb -eq 0
 
