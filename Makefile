@@ -24,16 +24,16 @@ demo: $(STAMP)
 	$(BIN)/frugal-jax train frugalnerf $(DEMO_ARGS) --out $(DEMO_RUNS)/frugalnerf-forward-2v
 	$(BIN)/frugal-jax bench $(DEMO_RUNS)/tensorf-forward-2v $(DEMO_RUNS)/frugalnerf-forward-2v
 
-# The suite runs as six pytest processes in two parallel lanes (one per core of a 2-core CI machine:
+# The suite runs as seven pytest processes in two parallel lanes (one per core of a 2-core CI machine:
 # XLA compiles on one thread). Separate processes also keep XLA's compiled code from piling up: XLA
 # aborted or segfaulted inside the compilation cache deep in long processes (after ~500 tests; after the
 # 30 in-process trainings of the resume test), never in a fresh one. Each lane has its own
 # persistent compilation cache (XLA aborts reading an entry another process is writing), logs to
 # .test-logs/, and the logs are printed when both are done.
 LANE_A = "tests/data tests/io tests/test_cameras.py tests/test_wavelets.py tests/test_stability.py tests/test_bad_input_cli.py" \
-         "tests/methods tests/test_cli.py tests/test_sweep.py" "tests/test_notebooks.py"
-LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/mesh" "tests/train/test_resume_equality.py" \
-         "tests/train/test_sharding.py tests/train/test_sharding_methods.py tests/train/test_signal.py tests/train/test_tensorf_training.py"
+         "tests/methods tests/test_cli.py tests/test_sweep.py" "tests/test_notebooks.py tests/train/test_signal.py" "tests/mesh"
+LANE_B = "tests/fields tests/losses tests/render tests/metrics" "tests/train/test_resume_equality.py" \
+         "tests/train/test_sharding.py tests/train/test_sharding_methods.py tests/train/test_tensorf_training.py"
 
 test: $(STAMP)
 	@mkdir -p .test-logs

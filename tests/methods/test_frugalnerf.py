@@ -52,19 +52,6 @@ def test_run_directory_has_per_scale_depth_and_acceptance(full_run):
     assert curve["psnr"][-1] > 16.0  # the untrained field is at ~12 dB on this scene
 
 
-def test_stopped_and_resumed_run_equals_uninterrupted(scene_dir, full_run, tmp_path):
-    from frugal_jax.train.loop import Interrupted
-    out = tmp_path / "resumed"
-    with pytest.raises(Interrupted):
-        runs.train("frugalnerf", str(scene_dir), out, stop_after=15, **SETTINGS)
-    metrics = runs.train("frugalnerf", str(scene_dir), out, resume=True, **SETTINGS)
-    ref_out, ref = full_run
-    a, b = read_curve(ref_out / "curve.csv"), read_curve(out / "curve.csv")
-    np.testing.assert_allclose(a["loss"], b["loss"], rtol=1e-5)
-    np.testing.assert_allclose(a["geo_accept"], b["geo_accept"], rtol=1e-5)
-    assert metrics["psnr"] == pytest.approx(ref["psnr"], abs=1e-4)
-
-
 @pytest.fixture(scope="module")
 def run(scene_dir):
     scene = load_scene(scene_dir, views=2)

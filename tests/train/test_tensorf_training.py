@@ -1,5 +1,5 @@
-"""TensoRF end to end on a tiny built-in scene: it overfits, writes a full run directory, and a
-run stopped mid-way and resumed gives the same curve and metrics as an uninterrupted one."""
+"""TensoRF end to end on a tiny built-in scene: it overfits and writes a full run directory (stopping
+and resuming, for every method: tests/train/test_resume_equality.py)."""
 
 import json
 
@@ -9,7 +9,6 @@ import pytest
 from frugal_jax import runs
 from frugal_jax.data import make_scene, write_scene
 from frugal_jax.io import read_curve, read_exr, read_png
-from frugal_jax.train.loop import Interrupted
 
 STEPS = 120
 SETTINGS = dict(steps=STEPS, preset="fast", overrides={"batch_rays": 1024, "eval_chunk": 1024}, progress=False,
@@ -60,21 +59,6 @@ def test_overfits_the_training_views(full_run):
     assert curve["psnr"][-1] > curve["psnr"][0] + 3.0
     # training PSNR is the closed form of the photometric MSE
     np.testing.assert_allclose(curve["psnr"], -10 * np.log10(curve["rgb"]), rtol=1e-4)
-
-
-def test_resume_after_a_stop_gives_the_same_curve(full_run, scene_dir, tmp_path):
-    out_full, metrics_full = full_run
-    out = tmp_path / "resumed"
-    with pytest.raises(Interrupted):
-        runs.train("tensorf", str(scene_dir), out, stop_after=60, **SETTINGS)
-    assert not (out / "metrics.json").exists()
-    metrics = runs.train("tensorf", str(scene_dir), out, resume=True, **SETTINGS)
-    a, b = read_curve(out_full / "curve.csv"), read_curve(out / "curve.csv")
-    np.testing.assert_array_equal(a["step"], b["step"])
-    for column in ("loss", "rgb", "l1", "psnr", "density_evals", "color_evals"):
-        np.testing.assert_array_equal(a[column], b[column], err_msg=column)
-    assert metrics["psnr"] == metrics_full["psnr"]
-    assert metrics["ssim"] == metrics_full["ssim"]
 
 
 def test_eval_recomputes_the_same_metrics(full_run):
