@@ -2,10 +2,11 @@
 
 Trains WavePlanes (HP, ``--preset fast``) on the ``dynamic`` scene for each step count with
 ``frugal-jax train``, each in its own process, into ``<out>/runs/`` (finished runs are skipped).
-Then for each run and each way of making the space-time planes constant in time
-(:data:`frugal_jax.fields.planes.STATIC_REDUCTIONS`: ``identity``, the paper's zeroed
-coefficients, and the temporal ``median`` / ``mean``), scores the static render of the 20 test
-views against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
+Then for each run and each static split (:data:`frugal_jax.methods.waveplanes.STATIC_SPLITS`:
+``identity``, the paper's zeroed space-time coefficients; the temporal ``median`` / ``mean`` of
+each space-time plane; ``masked``, the median planes without the voxels whose alpha changes
+over time, :mod:`frugal_jax.fields.moving`), scores the static render of the 20 test views
+against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 
 * still PSNR: static render against the full render on pixels that show no moving object;
 * rendered: the share of moving-object pixels where the full render shows the object (it is
@@ -50,8 +51,8 @@ def absent_where_rendered(still, full, static_gt, full_gt, mask) -> tuple[float,
     return s["moving_rendered"], s["moving_absent_where_rendered"]
 
 
-def score_run(run: Path, reductions) -> tuple[list[dict], dict]:
-    """Rows of scores per reduction, and the renders {name: (N, H, W, 3)} of the first 3 test views."""
+def score_run(run: Path, splits) -> tuple[list[dict], dict]:
+    """Rows of scores per static split, and the renders {name: (N, H, W, 3)} of the first 3 test views."""
     from frugal_jax.metrics import psnr
     from frugal_jax.metrics.split import static_split_scores
 
@@ -61,18 +62,18 @@ def score_run(run: Path, reductions) -> tuple[list[dict], dict]:
     per_object = object_masks(exact, ids)
     full = np.clip(np.stack([trained.render_view(int(v))["rgb"] for v in ids]), 0, 1)
     rows, pictures = [], {"ground truth": gt[:3], "full render": full[:3]}
-    for reduce in reductions:
-        field = trained.static_field(reduce)
+    for split in splits:
+        field = trained.static_field(split)
         still = np.clip(np.stack([trained.render_view(int(v), field=field)["rgb"] for v in ids]), 0, 1)
         s = static_split_scores(still, full, gt_static, gt, mask)
         row = {"run": run.name, "steps": trained.step,
                "psnr": float(np.mean([psnr(f, g) for f, g in zip(full, gt)])),
-               "split": reduce, "still_psnr": s["still_psnr"], "moving_rendered": s["moving_rendered"],
+               "split": split, "still_psnr": s["still_psnr"], "moving_rendered": s["moving_rendered"],
                "absent": s["moving_absent_where_rendered"]}
         for label, m in per_object.items():
             row[f"rendered_{label}"], row[f"absent_{label}"] = absent_where_rendered(still, full, gt_static, gt, m)
         rows.append(row)
-        pictures[f"static: {reduce}"] = still[:3]
+        pictures[f"static: {split}"] = still[:3]
     pictures["exact static"] = gt_static[:3]
     return rows, pictures
 
@@ -95,7 +96,7 @@ def write_table(rows: list[dict], labels, out: Path) -> None:
 
 def main(argv=None) -> None:
     from frugal_jax.data.synthetic.dynamic import MOVING_LABELS
-    from frugal_jax.fields.planes import STATIC_REDUCTIONS
+    from frugal_jax.methods.waveplanes import STATIC_SPLITS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="experiments/results/static_split")
@@ -106,7 +107,7 @@ def main(argv=None) -> None:
     rows, pictures = [], {}
     for steps in args.steps:
         run_one(root, "dynamic", "hp", steps, COMMON, suffix=f"-{steps}")
-        run_rows, pictures = score_run(run_dir(root, "dynamic", "hp", f"-{steps}"), STATIC_REDUCTIONS)
+        run_rows, pictures = score_run(run_dir(root, "dynamic", "hp", f"-{steps}"), STATIC_SPLITS)
         rows += run_rows
     write_table(rows, MOVING_LABELS, root)
     names = list(pictures)

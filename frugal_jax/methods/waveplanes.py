@@ -23,7 +23,8 @@ import numpy as np
 import optax
 
 from ..data.scene import Scene
-from ..fields.planes import check_static_reduction
+from ..fields.moving import MaskedDensity, alpha_over_time, moving_voxels
+from ..fields.planes import STATIC_REDUCTIONS
 from ..fields.waveplanes import WavePlanes
 from ..io import write_png
 from ..io.compressed import load_compressed, raw_bytes, save_compressed
@@ -37,6 +38,18 @@ from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
+
+
+#: How :meth:`WavePlanesRun.static_field` removes the moving content: each space-time plane made constant
+#: in time (:data:`frugal_jax.fields.planes.STATIC_REDUCTIONS`), or ``"masked"``: the median planes with
+#: zero density in the voxels of the moving content (:mod:`frugal_jax.fields.moving`).
+STATIC_SPLITS = (*STATIC_REDUCTIONS, "masked")
+
+
+def check_static_split(split: str) -> str:
+    if split not in STATIC_SPLITS:
+        raise ValueError(f"unknown static split {split!r}; use one of {STATIC_SPLITS}")
+    return split
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,13 +83,13 @@ class WavePlanesConfig:
     weight_threshold: float = 1e-4
     budget_margin: float = 1.3
     compress_threshold: float = 0.1
-    static_split: str = "median"  # space-time planes in the static render: "median" / "mean" over time, or "identity"
+    static_split: str = "median"  # the static render: one of STATIC_SPLITS (WavePlanesRun.static_field)
     eval_chunk: int = 4096
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
 
     def __post_init__(self):
-        check_static_reduction(self.static_split)
+        check_static_split(self.static_split)
 
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):
@@ -296,11 +309,18 @@ class PlaneRun:
         """The field the renderer evaluates (WavePlanes' planes decoded once)."""
         return planes_of(self.state.params)
 
-    def static_field(self, reduce: str | None = None):
-        """The static part of the trained field: each space-time plane replaced by its median over time
-        (``reduce``, default the config's ``static_split``; ``"identity"`` zeroes every space-time
-        coefficient, the paper's split; see :func:`frugal_jax.fields.planes.time_reduced`)."""
-        return self.state.params.static_only(self.cfg.static_split if reduce is None else reduce)
+    def static_field(self, split: str | None = None):
+        """The static part of the trained field (``split`` of :data:`STATIC_SPLITS`, default the config's
+        ``static_split``): ``"median"`` / ``"mean"`` replace each space-time plane by its median / mean over
+        time, ``"identity"`` zeroes every space-time coefficient (the paper's split; see
+        :func:`frugal_jax.fields.planes.time_reduced`), ``"masked"`` also removes the density of the
+        voxels whose alpha changes over time, whole objects with their cores
+        (:func:`frugal_jax.fields.moving.moving_voxels`)."""
+        split = check_static_split(self.cfg.static_split if split is None else split)
+        if split != "masked":
+            return self.state.params.static_only(split)
+        moving = moving_voxels(alpha_over_time(planes_of(self.state.params)))
+        return MaskedDensity(planes_of(self.state.params.static_only("median")), jnp.asarray(moving, jnp.float32))
 
     def extra_renders(self, rundir, views) -> None:
         """The coefficient planes (WavePlanes) and, for dynamic runs, the static render

@@ -9,6 +9,7 @@ import pytest
 from frugal_jax import runs
 from frugal_jax.data import load_scene, make_scene, write_scene
 from frugal_jax.data.synthetic import make_dynamic_rig
+from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
 from frugal_jax.metrics.split import static_split_scores
@@ -58,6 +59,9 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     still = run.render_view(v, field=run.static_field())["rgb"]
     np.testing.assert_allclose(read_png(out / "renders" / f"test_{v:03d}.png"), np.clip(full, 0, 1), atol=1 / 255)
     assert np.abs(full - still).max() > 0  # the space-time part contributes after training
+    masked = run.static_field("masked")  # the median planes without the moving voxels
+    assert isinstance(masked, MaskedDensity) and masked.mask.shape == (96, 96, 96)
+    assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
     assert isinstance(zeroed, WavePlanes) and all(

@@ -1,0 +1,125 @@
+"""The space a dynamic field's moving content occupies, as a voxel mask, and a field with it removed.
+
+A static / dynamic split that makes each space-time plane constant in time
+(:func:`.planes.time_reduced`) judges every point on its own. Content that moves through space
+goes, but an object that turns or pulses in place keeps its core: those points are occupied at
+every time, so their features barely vary. Removing the object needs a decision about the
+object, not the point. :func:`moving_voxels` makes it on a voxel grid over the field's box:
+
+1. **alpha range**: alpha = 1 - exp(-sigma * voxel size) at ``T`` times (:func:`alpha_over_time`);
+   a voxel moves where its largest and smallest alpha over time differ by more than ``threshold``;
+2. **opening** (``opening`` voxels) drops isolated flicker: a field fitted to a monocular camera
+   that teleports between frames varies a little in time everywhere;
+3. **closing** (``closing`` voxels) joins the pieces of one moving object;
+4. **cores**: the holes of every axis-aligned slice of the mask are filled, so the
+   always-occupied core of an object turning or pulsing in place goes with its moving shell;
+5. a **dilation** (``dilation`` voxels) covers the blur of the surfaces.
+
+:class:`MaskedDensity` renders a field with zero density in the mask's voxels.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import ndimage
+
+
+def grid_points(aabb, resolution: int) -> np.ndarray:
+    """(N^3, 3) voxel centres of an N^3 grid over the box ``aabb`` (2, 3), x-major (index i, j, k)."""
+    box = np.asarray(aabb, np.float64)
+    u = (np.arange(resolution) + 0.5) / resolution
+    unit = np.stack(np.meshgrid(u, u, u, indexing="ij"), -1).reshape(-1, 3)
+    return (box[0] + unit * (box[1] - box[0])).astype(np.float32)
+
+
+def alpha_over_time(field, resolution: int = 96, times: int = 16, chunk: int = 65536) -> np.ndarray:
+    """(T, N, N, N) alpha of one voxel's length, 1 - exp(-sigma(x, t) * voxel), at the voxel centres
+    of an N^3 grid over ``field.aabb`` and ``times`` evenly spread times in [0, 1]."""
+    aabb = np.asarray(field.aabb)
+    step = float((aabb[1] - aabb[0]).max()) / resolution
+    pts = grid_points(aabb, resolution)
+
+    @jax.jit
+    def alpha(x, t):
+        return 1.0 - jnp.exp(-field.density(x, jnp.full(x.shape[0], t, x.dtype)) * step)
+
+    out = np.empty((times, len(pts)), np.float32)
+    for k, t in enumerate(np.linspace(0.0, 1.0, times)):
+        for i in range(0, len(pts), chunk):
+            x = np.zeros((chunk, 3), np.float32)  # one compiled shape for every chunk
+            n = len(pts[i:i + chunk])
+            x[:n] = pts[i:i + chunk]
+            out[k, i:i + n] = np.asarray(alpha(jnp.asarray(x), float(t)))[:n]
+    return out.reshape(times, resolution, resolution, resolution)
+
+
+def fill_slice_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with the holes of every axis-aligned 2-D slice filled (union over the three axes)."""
+    out = mask.copy()
+    cross = ndimage.generate_binary_structure(2, 1)  # the background connects through a slice's 4-neighbours
+    for axis in range(3):
+        out |= ndimage.binary_fill_holes(mask, structure=np.expand_dims(cross, axis))
+    return out
+
+
+def moving_voxels(alpha, *, threshold: float = 0.3, solid: float | None = 0.3, opening: int = 2, closing: int = 4,
+                  dilation: int = 1) -> np.ndarray:
+    """(N, N, N) bool mask of the moving content from alpha over time (T, N, N, N) (module docs).
+
+    Voxels whose alpha stays above ``solid`` at every time (a still surface the moving content rests
+    on or passes close to) are only ever added by the core filling, not by the closing or dilation
+    (``solid=None``: no such protection)."""
+    alpha = np.asarray(alpha)
+    if alpha.ndim != 4:
+        raise ValueError(f"alpha over time must be (T, N, N, N), got shape {alpha.shape}")
+    free = np.ones(alpha.shape[1:], bool) if solid is None else alpha.min(0) <= solid
+    mask = (alpha.max(0) - alpha.min(0)) > threshold
+    if opening:
+        mask = ndimage.binary_opening(mask, iterations=opening)
+    if closing:
+        mask |= ndimage.binary_closing(mask, iterations=closing, border_value=0) & free
+    mask = fill_slice_holes(mask)
+    if dilation:
+        cube = ndimage.generate_binary_structure(3, 3)  # 26 neighbours: back over the edges the opening rounded
+        mask |= ndimage.binary_dilation(mask, structure=cube, iterations=dilation) & free
+    return mask
+
+
+class MaskedDensity(eqx.Module):
+    """``field`` with zero density in the voxels of ``mask`` (an (N, N, N) grid over ``field.aabb``).
+
+    Renders like the field it wraps (density, colour and the shared-features path of
+    :func:`frugal_jax.render.volume.render_rays`); times are passed through.
+    """
+
+    field: eqx.Module
+    mask: jax.Array  # (N, N, N) float32, 1 where the density is removed
+
+    @property
+    def aabb(self):
+        return self.field.aabb
+
+    def keep(self, x):
+        """(P,) 1 where the points x (P, 3) keep their density, 0 in masked voxels
+        (points outside the box take their nearest voxel's)."""
+        box = jax.lax.stop_gradient(self.field.aabb)
+        n = jnp.asarray(self.mask.shape)
+        idx = jnp.floor((x - box[0]) / (box[1] - box[0]) * n).astype(jnp.int32)
+        idx = jnp.clip(idx, 0, n - 1)
+        return 1.0 - self.mask[idx[:, 0], idx[:, 1], idx[:, 2]]
+
+    def density(self, x, t=None):
+        return self.field.density(x, t) * self.keep(x)
+
+    def density_and_features(self, x, t=None):
+        sigma, feat = self.field.density_and_features(x, t)
+        return sigma * self.keep(x), feat
+
+    def rgb(self, x, d, t=None):
+        return self.field.rgb(x, d, t)
+
+    def rgb_from_features(self, feat, d):
+        return self.field.rgb_from_features(feat, d)

@@ -1,0 +1,121 @@
+"""The moving-content mask (frugal_jax.fields.moving) on constructed alpha grids, and the masked field."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from frugal_jax.fields.moving import MaskedDensity, alpha_over_time, fill_slice_holes, grid_points, moving_voxels
+from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
+
+N, T = 40, 16
+
+
+def ball(center, radius):
+    """(N, N, N) bool voxels of the unit-index grid within ``radius`` of ``center`` (voxel units)."""
+    i = np.indices((N, N, N)).transpose(1, 2, 3, 0) + 0.5
+    return np.linalg.norm(i - np.asarray(center), axis=-1) <= radius
+
+
+def turning_bar(angle):
+    """A 16 x 6 x 10 voxel bar standing at (28, 28), turned by ``angle`` about the vertical (axis 2)."""
+    i = np.indices((N, N, N)).transpose(1, 2, 3, 0) + 0.5
+    c, s = np.cos(angle), np.sin(angle)
+    u = (i[..., 0] - 28) * c + (i[..., 1] - 28) * s
+    v = -(i[..., 0] - 28) * s + (i[..., 1] - 28) * c
+    return (np.abs(u) <= 8) & (np.abs(v) <= 3) & (i[..., 2] >= 4) & (i[..., 2] <= 14)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Alpha over time of a still block and slab, a ball flying along x, a bar turning in place on the
+    slab, and flicker."""
+    rng = np.random.default_rng(0)
+    still = np.zeros((N, N, N), bool)
+    still[4:14, 4:16, 4:12] = True
+    still[16:40, 16:40, 2:4] = True  # a slab the turning bar stands on, one voxel below it
+    alpha, flying, turning = [], np.zeros_like(still), np.zeros_like(still)
+    specks = rng.integers(0, N, size=(12, 3))
+    specks = specks[[not (still | ball((28, 28, 9), 12))[tuple(p)] for p in specks]]  # isolated, off the objects
+    for k, t in enumerate(np.linspace(0, 1, T)):
+        fly = ball((8 + 24 * t, 30, 30), 4)
+        bar = turning_bar(np.pi * t)
+        a = np.where(still | fly | bar, 0.95, 0.0) + rng.uniform(0, 0.1, (N, N, N))  # small flicker everywhere
+        a[tuple(specks.T)] = 0.9 * (k % 2)  # single voxels that blink
+        alpha.append(a)
+        flying |= fly
+        turning |= bar
+    core = np.logical_and.reduce([turning_bar(np.pi * t) for t in np.linspace(0, 1, T)])
+    return np.stack(alpha), still, flying, turning, core, specks
+
+
+def test_mask_takes_whole_moving_objects_and_leaves_still_content(scene):
+    alpha, still, flying, turning, core, specks = scene
+    mask = moving_voxels(alpha)
+    assert core.sum() > 50 and mask[core].all()  # the turning bar's always-occupied core goes with it
+    assert mask[flying].mean() > 0.99 and mask[turning].mean() > 0.99
+    assert not mask[still].any()  # neither the block nor the slab right under the bar
+    assert not mask[tuple(specks.T)].any()  # isolated blinking voxels are flicker, not objects
+    plain = (alpha.max(0) - alpha.min(0)) > 0.3
+    assert not plain[core].any()  # a per-voxel test alone keeps the core
+    assert moving_voxels(alpha, solid=None)[still].any()  # unprotected, the closing reaches into the slab
+
+
+def test_fill_slice_holes_is_the_union_of_2d_fills():
+    rng = np.random.default_rng(1)
+    m = rng.uniform(size=(9, 10, 11)) > 0.55
+    m[2, 2:7, 2:7] = True
+    m[2, 3:6, 3:6] = False  # a hole in a slice of axis 0, open along axis 0
+    expected = m.copy()
+    for axis in range(3):
+        for i in range(m.shape[axis]):
+            sl = [slice(None)] * 3
+            sl[axis] = i
+            expected[tuple(sl)] |= ndimage.binary_fill_holes(m[tuple(sl)])
+    out = fill_slice_holes(m)
+    np.testing.assert_array_equal(out, expected)
+    assert out[2, 3:6, 3:6].all() and not ndimage.binary_fill_holes(m)[2, 3:6, 3:6].all()
+
+
+def test_mask_refuses_a_grid_without_time():
+    with pytest.raises(ValueError, match=r"\(T, N, N, N\)"):
+        moving_voxels(np.zeros((8, 8, 8)))
+
+
+class Ramp(eqx.Module):
+    """A closed-form density: sigma = 20 t where x > 0, else 0."""
+
+    aabb: jax.Array
+
+    def density(self, x, t):
+        return 20.0 * t * (x[:, 0] > 0)
+
+
+def test_alpha_over_time_against_closed_form():
+    box = np.array([[-1.0, -2.0, -1.0], [1.0, 2.0, 1.0]], np.float32)
+    a = alpha_over_time(Ramp(jnp.asarray(box)), resolution=8, times=3, chunk=100)
+    pts = grid_points(box, 8).reshape(8, 8, 8, 3)
+    step = 4.0 / 8
+    for k, t in enumerate((0.0, 0.5, 1.0)):
+        np.testing.assert_allclose(a[k], np.where(pts[..., 0] > 0, 1 - np.exp(-20.0 * t * step), 0.0), rtol=1e-6)
+
+
+def test_masked_density_zeroes_exactly_the_masked_voxels():
+    box = jnp.asarray([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    key = jax.random.PRNGKey(0)
+    planes = init_planes(DYNAMIC_AXES, (8, 8, 8, 4), 4, key)
+    field = PlaneField((planes,), LinearDecoder(4, width=16, key=key), box, DYNAMIC_AXES, "hp")
+    mask = np.zeros((4, 4, 4), np.float32)
+    mask[1, 2, 3] = mask[0, 0, 0] = 1.0
+    masked = MaskedDensity(field, jnp.asarray(mask))
+    x = jnp.asarray(grid_points(np.asarray(box), 4))
+    t = jnp.full(x.shape[0], 0.3)
+    sigma, feat = field.density_and_features(x, t)
+    m_sigma, m_feat = masked.density_and_features(x, t)
+    np.testing.assert_array_equal(np.asarray(m_sigma), np.where(mask.reshape(-1) > 0, 0.0, np.asarray(sigma)))
+    np.testing.assert_array_equal(np.asarray(m_feat), np.asarray(feat))
+    np.testing.assert_array_equal(np.asarray(masked.density(x, t)), np.asarray(m_sigma))
+    d = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), x.shape)
+    np.testing.assert_array_equal(np.asarray(masked.rgb(x, d, t)), np.asarray(field.rgb(x, d, t)))
