@@ -15,6 +15,7 @@ depth, transient IoU, train seconds) with methods as rows and (views, photons) a
 
     python experiments/bench_transient.py                         # the full grid (60 runs)
     python experiments/bench_transient.py --views 2 --photons 0 10  # the done-when conditions
+    python experiments/bench_transient.py --tabulate-only           # tables of the finished runs, "-" elsewhere
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ def run_one(root: Path, views: int, photons: float, method: str, args) -> dict:
     out = run_dir(root, views, photons, method)
     if (out / "metrics.json").is_file():
         return json.loads((out / "metrics.json").read_text())
+    if args.tabulate_only:
+        return {}  # its table cells read "-"
     cmd = [sys.executable, "-m", "frugal_jax.cli", "train", method, "--data", "transient", "--views", str(views),
            "--width", str(args.size), "--height", str(args.size), "--steps", str(args.steps), "--preset", "fast",
            "--out", str(out), "--overwrite", "--no-progress", "--eval-every", str(max(args.steps // 4, 1))]
@@ -159,6 +162,7 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--size", type=int, default=32, help="image width and height")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override for every run")
+    p.add_argument("--tabulate-only", action="store_true", help="train nothing: tabulate the finished runs")
     args = p.parse_args(argv)
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
@@ -171,8 +175,10 @@ def main(argv=None) -> int:
              **{k: r.get(k) for k in ("chamfer", "psnr", "ssim", "depth_l1", "transient_iou", "train_seconds",
                                       "flops_per_pixel", "mesh_faces")}} for (*c, m), r in results.items()]
     write_csv(rows, root / "bench_transient.csv")
+    command = " ".join(a for a in (argv or sys.argv[1:]) if a != "--tabulate-only")
     header = (f"Built-in transient scene, {args.size}x{args.size}, {args.steps} steps per run (preset fast), "
-              f"command: `python experiments/bench_transient.py {' '.join(argv or sys.argv[1:])}`\n\n")
+              f"command: `python experiments/bench_transient.py {command}`"
+              + (" (tabulated from the finished runs; - marks a run not made)" if args.tabulate_only else "") + "\n\n")
     (root / "bench_transient.md").write_text(header + metric_tables(results, conditions))
     figures(root, results, conditions, args.size)
     print((root / "bench_transient.md").read_text())

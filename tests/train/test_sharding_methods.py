@@ -29,7 +29,9 @@ TOL = 1e-5
 
 @pytest.fixture(scope="module")
 def sharded():
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4",
+    # only the device count: at the tests' cheapest LLVM level (conftest.py) FrugalNeRF's sharded Adam state
+    # differed from the single-device one by 1.07e-5 relative (summation order), over the 1e-5 tolerance
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=4",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, str(SCRIPT)], check=False, env=env, cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
