@@ -151,7 +151,7 @@ class SurfaceConfig:
         from the measured depth fade instead of move (measured on the built-in scene: 2 views,
         150 steps, test PSNR 12.8 dB without, 19.1 dB with). With a 10 % warm-up Transientangelo's
         surface faded out within 50 steps from 5 views (500 steps: transient IoU 0; 0.50 at 30 %,
-        experiments/results/transient_views)."""
+        experiments/results/transient)."""
         top = 4 * max(scene.width, scene.height)
         return {"n_levels": 8, "log2_table_size": 15, "base_resolution": 16, "max_resolution": max(top, 32),
                 "start_level": 2, "level_update_steps": max(1, round(0.3 * steps / 6)),
