@@ -11,9 +11,14 @@ against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 * still PSNR: static render against the full render on pixels that show no moving object;
 * rendered: the share of moving-object pixels where the full render shows the object (it is
   closer to the exact image than to the exact static image): only there can a split remove it;
-* absent: the share of those pixels where the static render is closer to the exact static image;
-  overall and for each moving object (the flying sphere translates, the spinning box turns in
-  place, the pulsing sphere changes size and colour in place).
+* absent (colour): the share of those pixels where the static render is closer to the exact static
+  image, counted only where what lies behind the object, static surface or background, was seen in
+  some training frame (:func:`seen_in_training`: the slab under the spinning box is hidden in every
+  frame, so no split can know its colour); overall and for each moving object (the flying sphere translates, the
+  spinning box turns in place, the pulsing sphere changes size and colour in place);
+* absent (depth), on every moving-object pixel: where the rays end
+  (:func:`frugal_jax.metrics.split.depth_absent`): among the pixels where the full render's depth
+  is the object's, the share where the static render's depth is the exact static depth's.
 
 Writes ``<out>/static_split.{md,csv}`` and ``<out>/static_split.png``.
 
@@ -43,36 +48,80 @@ def object_masks(exact, ids) -> dict:
             for label in exact.meta["moving_labels"]}
 
 
-def absent_where_rendered(still, full, static_gt, full_gt, mask) -> tuple[float, float | None]:
-    """(rendered share, absent share among rendered) of the masked pixels (see the module docs)."""
-    from frugal_jax.metrics.split import static_split_scores
+def seen_in_training(exact, ids, train_ids, mask) -> np.ndarray:
+    """(N, H, W) bool: for the ``mask`` pixels of views ``ids``, whether the static surface their
+    centre ray meets without the moving objects (exact static depth) is in the image and first hit
+    in at least one training frame, at that frame's time; True where that ray misses (the background
+    colour is given), False off the mask."""
+    from frugal_jax import cameras
+    from frugal_jax.data.synthetic.render import trace
 
-    s = static_split_scores(still, full, static_gt, full_gt, mask)
-    return s["moving_rendered"], s["moving_absent_where_rendered"]
+    h, w = exact.height, exact.width
+    specs = {int(j): exact.meta["spec_at"](float(exact.times[j])) for j in train_ids}
+    out = np.zeros((len(ids), h, w), bool)
+    for n, v in enumerate(ids):
+        o, d = cameras.pixel_rays(exact.intrinsics[v], exact.c2w[v], cameras.pixel_centers(h, w))
+        depth = exact.meta["static_depth"][v].astype(np.float64)
+        pick = mask[n] & (depth > 0)
+        p = o[pick] + d[pick] * depth[pick][:, None]
+        seen = np.zeros(len(p), bool)
+        for j, spec in specs.items():
+            uv, z = cameras.project(p, exact.intrinsics[j], exact.c2w[j])
+            framed = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=-1)
+            eye = exact.c2w[j][:3, 3]
+            dist = np.linalg.norm(p - eye, axis=-1)
+            first = trace(spec, np.broadcast_to(eye, p.shape), (p - eye) / dist[:, None]).t
+            seen |= framed & (first >= dist - 1e-3)  # 1 mm: depths are stored as float32
+        out[n][pick] = seen
+        out[n][mask[n] & ~(depth > 0)] = True
+    return out
+
+
+def split_row(still, full, gt_static, gt, mask, seen, depths, per_object) -> dict:
+    """Colour and depth scores of one static render against the full one (see the module docs):
+    ``seen`` from :func:`seen_in_training`, ``depths`` = (static render, full render, exact static,
+    exact) opaque depths."""
+    from frugal_jax.metrics.split import depth_absent, static_split_scores
+
+    s = static_split_scores(still, full, gt_static, gt, mask)
+    still_psnr = s["still_psnr"]
+    s = static_split_scores(still, full, gt_static, gt, mask & seen)
+    row = {"still_psnr": still_psnr, "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
+           "absent": s["moving_absent_where_rendered"],
+           **depth_absent(*depths, mask)}
+    row["depth_absent"] = row.pop("depth_absent_where_rendered")
+    for label, m in per_object.items():
+        s = static_split_scores(still, full, gt_static, gt, m & seen)
+        row[f"seen_{label}"] = float(seen[m].mean())
+        row[f"rendered_{label}"], row[f"absent_{label}"] = s["moving_rendered"], s["moving_absent_where_rendered"]
+        row[f"depth_absent_{label}"] = depth_absent(*depths, m)["depth_absent_where_rendered"]
+    return row
 
 
 def score_run(run: Path, splits) -> tuple[list[dict], dict]:
     """Rows of scores per static split, and the renders {name: (N, H, W, 3)} of the first 3 test views."""
     from frugal_jax.metrics import psnr
-    from frugal_jax.metrics.split import static_split_scores
+    from frugal_jax.metrics.split import opaque_depth
 
     trained, exact = open_with_exact_scene(run)
-    ids = trained.scene.test_ids
+    ids, far = trained.scene.test_ids, exact.far
     gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
+    gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
     per_object = object_masks(exact, ids)
-    full = np.clip(np.stack([trained.render_view(int(v))["rgb"] for v in ids]), 0, 1)
+    seen = seen_in_training(exact, ids, trained.scene.train_ids, mask)
+
+    def render(field=None):
+        outs = [trained.render_view(int(v), field=field) for v in ids]
+        return (np.clip(np.stack([o["rgb"] for o in outs]), 0, 1),
+                np.stack([opaque_depth(o["depth"], o["opacity"], far) for o in outs]))
+
+    full, full_depth = render()
+    psnr_full = float(np.mean([psnr(f, g) for f, g in zip(full, gt)]))
     rows, pictures = [], {"ground truth": gt[:3], "full render": full[:3]}
     for split in splits:
-        field = trained.static_field(split)
-        still = np.clip(np.stack([trained.render_view(int(v), field=field)["rgb"] for v in ids]), 0, 1)
-        s = static_split_scores(still, full, gt_static, gt, mask)
-        row = {"run": run.name, "steps": trained.step,
-               "psnr": float(np.mean([psnr(f, g) for f, g in zip(full, gt)])),
-               "split": split, "still_psnr": s["still_psnr"], "moving_rendered": s["moving_rendered"],
-               "absent": s["moving_absent_where_rendered"]}
-        for label, m in per_object.items():
-            row[f"rendered_{label}"], row[f"absent_{label}"] = absent_where_rendered(still, full, gt_static, gt, m)
-        rows.append(row)
+        still, still_depth = render(trained.static_field(split))
+        scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object)
+        rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores})
         pictures[f"static: {split}"] = still[:3]
     pictures["exact static"] = gt_static[:3]
     return rows, pictures
@@ -84,13 +133,15 @@ def _pct(v) -> str:
 
 def write_table(rows: list[dict], labels, out: Path) -> None:
     write_csv(rows, out / "static_split.csv")
-    head = ("| run | steps | PSNR | static split | still PSNR | moving shown % | absent % | "
-            + " | ".join(f"absent % {label} (shown %)" for label in labels) + " |")
-    lines = [head, "|" + "---|" * (7 + len(labels))]
+    head = ("| run | steps | PSNR | static split | still PSNR | behind seen % | shown % | absent % colour / depth | "
+            + " | ".join(f"{label}: absent % colour / depth (behind seen %)" for label in labels) + " |")
+    lines = [head, "|" + "---|" * (8 + len(labels))]
     for r in rows:
-        per = " | ".join(f"{_pct(r[f'absent_{label}'])} ({_pct(r[f'rendered_{label}'])})" for label in labels)
+        per = " | ".join(f"{_pct(r[f'absent_{label}'])} / {_pct(r[f'depth_absent_{label}'])} "
+                         f"({_pct(r[f'seen_{label}'])})" for label in labels)
         lines.append(f"| {r['run']} | {r['steps']} | {r['psnr']:.2f} | {r['split']} | {r['still_psnr']:.2f} | "
-                     f"{_pct(r['moving_rendered'])} | {_pct(r['absent'])} | {per} |")
+                     f"{_pct(r['moving_seen'])} | {_pct(r['moving_rendered'])} | "
+                     f"{_pct(r['absent'])} / {_pct(r['depth_absent'])} | {per} |")
     (out / "static_split.md").write_text("\n".join(lines) + "\n")
 
 

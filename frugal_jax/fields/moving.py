@@ -6,14 +6,20 @@ goes, but an object that turns or pulses in place keeps its core: those points a
 every time, so their features barely vary. Removing the object needs a decision about the
 object, not the point. :func:`moving_voxels` makes it on a voxel grid over the field's box:
 
-1. **alpha range**: alpha = 1 - exp(-sigma * voxel size) at ``T`` times (:func:`alpha_over_time`);
-   a voxel moves where its largest and smallest alpha over time differ by more than ``threshold``;
-2. **opening** (``opening`` voxels) drops isolated flicker: a field fitted to a monocular camera
-   that teleports between frames varies a little in time everywhere;
+1. **seeds**: alpha = 1 - exp(-sigma * voxel size) at ``T`` times (:func:`alpha_over_time`); a
+   voxel is a seed where it is occupied (alpha above ``appear``) at one time and free (below
+   ``vanish``) at another. Content that is there at every time, even where a field fitted to a
+   monocular camera that teleports between frames lets its density waver, is no seed. Seed
+   components under ``min_size`` voxels (blinking specks) are dropped;
+2. **growth**: the seeds grow by up to ``grow`` face-neighbour steps through voxels whose alpha range exceeds
+   ``loose`` (the blurred rim of a moving surface is occupied part of the time, never fully free);
 3. **closing** (``closing`` voxels) joins the pieces of one moving object;
 4. **cores**: the holes of every axis-aligned slice of the mask are filled, so the
    always-occupied core of an object turning or pulsing in place goes with its moving shell;
 5. a **dilation** (``dilation`` voxels) covers the blur of the surfaces.
+
+Voxels that stay solid at every time (a still surface the moving content rests on) are added
+only by the core filling, never by the growth, closing or dilation.
 
 :class:`MaskedDensity` renders a field with zero density in the mask's voxels.
 """
@@ -25,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
+
+CUBE = ndimage.generate_binary_structure(3, 3)  # 26 neighbours
 
 
 def grid_points(aabb, resolution: int) -> np.ndarray:
@@ -65,27 +73,34 @@ def fill_slice_holes(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def moving_voxels(alpha, *, threshold: float = 0.3, solid: float | None = 0.3, opening: int = 2, closing: int = 4,
-                  dilation: int = 1) -> np.ndarray:
+def moving_voxels(alpha, *, appear: float = 0.3, vanish: float = 0.05, min_size: int = 8, loose: float = 0.2,
+                  grow: int = 6, closing: int = 4, dilation: int = 1, solid: float | None = 0.3) -> np.ndarray:
     """(N, N, N) bool mask of the moving content from alpha over time (T, N, N, N) (module docs).
 
-    Voxels whose alpha stays above ``solid`` at every time (a still surface the moving content rests
-    on or passes close to) are only ever added by the core filling, not by the closing or dilation
-    (``solid=None``: no such protection)."""
+    ``solid``: voxels whose alpha stays above it at every time are protected from the growth, the
+    closing and the dilation (``None``: no such protection)."""
     alpha = np.asarray(alpha)
     if alpha.ndim != 4:
         raise ValueError(f"alpha over time must be (T, N, N, N), got shape {alpha.shape}")
-    free = np.ones(alpha.shape[1:], bool) if solid is None else alpha.min(0) <= solid
-    mask = (alpha.max(0) - alpha.min(0)) > threshold
-    if opening:
-        mask = ndimage.binary_opening(mask, iterations=opening)
+    high, low = alpha.max(0), alpha.min(0)
+    free = np.ones(low.shape, bool) if solid is None else low <= solid
+    mask = drop_small_components((high > appear) & (low < vanish), min_size)
+    if grow:
+        through = ((high - low) > loose) & free
+        mask = ndimage.binary_dilation(mask, iterations=grow, mask=through)  # 6 neighbours a step
     if closing:
         mask |= ndimage.binary_closing(mask, iterations=closing, border_value=0) & free
     mask = fill_slice_holes(mask)
     if dilation:
-        cube = ndimage.generate_binary_structure(3, 3)  # 26 neighbours: back over the edges the opening rounded
-        mask |= ndimage.binary_dilation(mask, structure=cube, iterations=dilation) & free
+        mask |= ndimage.binary_dilation(mask, structure=CUBE, iterations=dilation) & free
     return mask
+
+
+def drop_small_components(mask: np.ndarray, min_size: int) -> np.ndarray:
+    """``mask`` without its 26-connected components of fewer than ``min_size`` voxels."""
+    labels, n = ndimage.label(mask, structure=CUBE)
+    sizes = ndimage.sum_labels(mask, labels, np.arange(1, n + 1))
+    return np.isin(labels, 1 + np.flatnonzero(sizes >= min_size))
 
 
 class MaskedDensity(eqx.Module):

@@ -4,6 +4,11 @@ Given the space-only render of a view, the full render, and the exact images of 
 with and without its moving objects plus the mask of pixels a moving object covers, the
 split is right when (a) off the mask the static render equals the full render, and (b) on
 the mask it shows what is behind the moving object (the static ground truth), not the object.
+
+Colour judges (b) only where the content behind the object was ever seen: a slab under an object
+that turns in place is hidden in every frame, so no split can know its colour. Its geometry can
+still be judged: :func:`depth_absent` asks whether the static render's rays end at the static
+surface rather than on the object.
 """
 
 from __future__ import annotations
@@ -51,3 +56,29 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
         out.update(moving_psnr_static_gt=None, moving_psnr_full_gt=None, moving_absent=None, moving_rendered=None,
                    moving_absent_where_rendered=None)
     return out
+
+
+def opaque_depth(depth, opacity, far: float):
+    """Where a ray ends, a miss counting as ``far``: ``depth * opacity + (1 - opacity) * far`` for a
+    render's expected termination distance and opacity; exact depths (0 where the ray misses) take
+    ``opacity = depth > 0``."""
+    depth, opacity = np.asarray(depth, np.float64), np.asarray(opacity, np.float64)
+    return depth * opacity + (1.0 - opacity) * far
+
+
+def depth_absent(static_depth, full_depth, static_gt_depth, full_gt_depth, moving_mask) -> dict:
+    """Whether the static render's geometry lost the moving objects (all depths from :func:`opaque_depth`).
+
+    Returns:
+        dict with ``depth_rendered`` (share of masked pixels whose full render ends nearer the exact
+        depth with the objects than without: the object's geometry is there to remove) and
+        ``depth_absent_where_rendered`` (share of those whose static render ends nearer the exact
+        depth without the objects), None where no pixel qualifies.
+    """
+    s, f = np.asarray(static_depth, np.float64), np.asarray(full_depth, np.float64)
+    sg, fg = np.asarray(static_gt_depth, np.float64), np.asarray(full_gt_depth, np.float64)
+    m = np.asarray(moving_mask, bool)
+    rendered = m & (np.abs(f - fg) < np.abs(f - sg))
+    absent = np.abs(s - sg) < np.abs(s - fg)
+    return {"depth_rendered": float(rendered.sum() / m.sum()) if m.any() else None,
+            "depth_absent_where_rendered": float(absent[rendered].mean()) if rendered.any() else None}

@@ -73,7 +73,7 @@ def test_times_in_unit_interval_and_ordered(dyn):
     assert np.all(eyes[:, 2] > 0) and len(np.unique(eyes.round(6), axis=0)) == dyn.n_views
     np.testing.assert_allclose(dyn.c2w[:, :3, 2], -eyes / 4.0, atol=1e-12)
     assert dyn.masks is not None and dyn.depth is not None
-    assert {"moving_mask", "static_images", "spec_at", "seed"} <= set(dyn.meta)
+    assert {"moving_mask", "static_images", "static_depth", "spec_at", "seed"} <= set(dyn.meta)
     assert dyn.meta["moving_mask"].shape == (dyn.n_views, H, W) and dyn.meta["moving_mask"].dtype == bool
 
 
@@ -118,6 +118,12 @@ def test_moving_mask_is_where_the_static_render_differs(dyn):
     # where a moving object is first hit the colours differ; a supersampled edge could in principle
     # coincide with the colour behind it: measured 100% at these settings, asserted >= 98%
     assert (diff[moving] > 1e-6).mean() >= 0.98
+    # the static content's depth is the scene's off the mask; on it a moving object stands in front
+    depth, still = dyn.depth, dyn.meta["static_depth"]
+    np.testing.assert_array_equal(depth[~moving], still[~moving])
+    front = moving & (depth != still)
+    assert front.sum() >= 0.6 * moving.sum()  # the rest: edges the centre ray misses (73 % at 24 x 24)
+    assert np.all((still[front] == 0) | (still[front] > depth[front]))  # behind it, or nothing (background)
     # the moving objects really move: the static renders alone would not change with time
     assert np.abs(full[0] - full[VIEWS - 1]).max() > 0.1
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from frugal_jax.fields.moving import MaskedDensity, alpha_over_time, fill_slice_holes, grid_points, moving_voxels
+from frugal_jax.fields.moving import (MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes, grid_points,
+                                     moving_voxels)
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
 
 N, T = 40, 16
@@ -31,35 +32,40 @@ def turning_bar(angle):
 @pytest.fixture(scope="module")
 def scene():
     """Alpha over time of a still block and slab, a ball flying along x, a bar turning in place on the
-    slab, and flicker."""
+    slab, a still block whose density wavers in time, and flicker."""
     rng = np.random.default_rng(0)
     still = np.zeros((N, N, N), bool)
     still[4:14, 4:16, 4:12] = True
     still[16:40, 16:40, 2:4] = True  # a slab the turning bar stands on, one voxel below it
+    waver = np.zeros_like(still)
+    waver[4:12, 30:38, 4:10] = True  # still content whose alpha swings between 0.35 and 0.8
     alpha, flying, turning = [], np.zeros_like(still), np.zeros_like(still)
     specks = rng.integers(0, N, size=(12, 3))
-    specks = specks[[not (still | ball((28, 28, 9), 12))[tuple(p)] for p in specks]]  # isolated, off the objects
+    specks = specks[[not (still | ball((28, 28, 9), 12) | ball((8, 34, 7), 8))[tuple(p)] for p in specks]]  # isolated, off the objects
     for k, t in enumerate(np.linspace(0, 1, T)):
         fly = ball((8 + 24 * t, 30, 30), 4)
         bar = turning_bar(np.pi * t)
         a = np.where(still | fly | bar, 0.95, 0.0) + rng.uniform(0, 0.1, (N, N, N))  # small flicker everywhere
+        a[waver] = 0.575 + 0.225 * np.cos(2 * np.pi * t)
         a[tuple(specks.T)] = 0.9 * (k % 2)  # single voxels that blink
         alpha.append(a)
         flying |= fly
         turning |= bar
     core = np.logical_and.reduce([turning_bar(np.pi * t) for t in np.linspace(0, 1, T)])
-    return np.stack(alpha), still, flying, turning, core, specks
+    return np.stack(alpha), still, waver, flying, turning, core, specks
 
 
 def test_mask_takes_whole_moving_objects_and_leaves_still_content(scene):
-    alpha, still, flying, turning, core, specks = scene
+    alpha, still, waver, flying, turning, core, specks = scene
+    assert not (waver & (still | flying)).any()
     mask = moving_voxels(alpha)
     assert core.sum() > 50 and mask[core].all()  # the turning bar's always-occupied core goes with it
     assert mask[flying].mean() > 0.99 and mask[turning].mean() > 0.99
     assert not mask[still].any()  # neither the block nor the slab right under the bar
+    assert not mask[waver].any()  # never free, so never a seed
     assert not mask[tuple(specks.T)].any()  # isolated blinking voxels are flicker, not objects
     plain = (alpha.max(0) - alpha.min(0)) > 0.3
-    assert not plain[core].any()  # a per-voxel test alone keeps the core
+    assert not plain[core].any() and plain[waver].all()  # a per-voxel range test keeps the core, takes the waver
     assert moving_voxels(alpha, solid=None)[still].any()  # unprotected, the closing reaches into the slab
 
 
@@ -77,6 +83,19 @@ def test_fill_slice_holes_is_the_union_of_2d_fills():
     out = fill_slice_holes(m)
     np.testing.assert_array_equal(out, expected)
     assert out[2, 3:6, 3:6].all() and not ndimage.binary_fill_holes(m)[2, 3:6, 3:6].all()
+
+
+def test_drop_small_components_counts_26_neighbours():
+    m = np.zeros((12, 12, 12), bool)
+    m[1, 1, 1] = m[2, 2, 2] = m[3, 3, 3] = True  # 3 voxels joined only through corners
+    m[6:8, 6:8, 6:8] = True  # 8 voxels
+    m[10, 10, 1] = True  # 1 voxel
+    expected = m.copy()
+    expected[10, 10, 1] = False
+    np.testing.assert_array_equal(drop_small_components(m, 3), expected)
+    kept = drop_small_components(m, 4)
+    assert kept.sum() == 8 and kept[6:8, 6:8, 6:8].all()
+    assert not drop_small_components(m, 9).any()
 
 
 def test_mask_refuses_a_grid_without_time():

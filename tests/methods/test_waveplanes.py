@@ -12,7 +12,7 @@ from frugal_jax.data.synthetic import make_dynamic_rig
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
-from frugal_jax.metrics.split import static_split_scores
+from frugal_jax.metrics.split import depth_absent, opaque_depth, static_split_scores
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
@@ -144,6 +144,14 @@ def test_split_scores_on_exact_images():
     blind = static_split_scores(still, still, still, full, mask)  # a full render that never shows the objects
     assert blind["moving_rendered"] == 0.0 and blind["moving_absent_where_rendered"] is None
     assert 0 < ok["moving_fraction"] < 0.5
+    far = s.far
+    full_d, still_d = (opaque_depth(d, d > 0, far) for d in (s.depth, s.meta["static_depth"]))
+    np.testing.assert_array_equal(opaque_depth(np.array([2.5, 0.0, 3.0]), np.array([1.0, 0.0, 0.5]), 6.0),
+                                  [2.5, 6.0, 4.5])
+    ok_d, wrong_d = (depth_absent(d, full_d, still_d, full_d, mask) for d in (still_d, full_d))
+    assert ok_d["depth_absent_where_rendered"] == 1.0 and wrong_d["depth_absent_where_rendered"] == 0.0
+    front = mask & (s.depth != s.meta["static_depth"])  # centre ray on a moving object (the mask counts sub-pixels)
+    assert ok_d["depth_rendered"] == front.sum() / mask.sum() > 0.5
 
 
 def test_cli_fusion_and_time_refusals(wave_run, tmp_path, capsys):

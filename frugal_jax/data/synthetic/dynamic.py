@@ -269,14 +269,16 @@ def render_frames(seed: int, K, c2w, times, height: int, width: int, supersample
 
     Returns:
         dict of the keys of :func:`.render.render_view` stacked over (N,), plus "static_rgb"
-        (N, H, W, 3) and "moving_mask" (N, H, W) bool.
+        (N, H, W, 3) and "static_depth" (N, H, W) of the static content alone and "moving_mask"
+        (N, H, W) bool.
     """
     static = dynamic_spec(seed, 0.0, moving=False)
     frames = []
     for i, t in enumerate(np.asarray(times)):
         spec = dynamic_spec(seed, float(t))
         out = render_view(spec, K[i], c2w[i], height, width, supersample)
-        out["static_rgb"] = render_view(static, K[i], c2w[i], height, width, supersample)["rgb"]
+        still = render_view(static, K[i], c2w[i], height, width, supersample)
+        out["static_rgb"], out["static_depth"] = still["rgb"], still["depth"]
         out["moving_mask"] = moving_first_hits(spec, K[i], c2w[i], height, width, supersample)
         frames.append(out)
     return {key: np.stack([f[key] for f in frames]) for key in frames[0]}
@@ -285,6 +287,7 @@ def render_frames(seed: int, K, c2w, times, height: int, width: int, supersample
 def _dynamic_scene(out: dict, K, c2w, times, train_ids, test_ids, seed: int, ndc: bool = False) -> Scene:
     """The :class:`Scene` of rendered frames ``out`` (see :func:`make_dynamic_scene` for the meta keys)."""
     meta = {"moving_mask": out["moving_mask"].astype(bool), "static_images": out["static_rgb"].astype(np.float32),
+            "static_depth": out["static_depth"].astype(np.float32),
             "spec_at": functools.partial(dynamic_spec, int(seed)), "seed": int(seed),
             "depth_z": out["depth_z"].astype(np.float32), "normals": out["normals"].astype(np.float32),
             "camera_angle_x": OBJECT_CAMERA_ANGLE_X, "moving_labels": MOVING_LABELS}
@@ -308,7 +311,8 @@ def make_dynamic_scene(*, width: int = 100, height: int = 100, views: int = 50, 
     Returns:
         a :class:`Scene` (fmt "synthetic"; views train then test; val_ids = test_ids) with ``times``,
         alpha ``masks`` and ray-distance ``depth``; its meta holds "moving_mask" (N, H, W) bool,
-        "static_images" (N, H, W, 3) (the same cameras, moving objects removed), "spec_at"
+        "static_images" (N, H, W, 3) and "static_depth" (N, H, W) (the same cameras, moving objects
+        removed; ray distance, 0 where it misses), "spec_at"
         (t -> :class:`SceneSpec`), "seed", "depth_z", "normals", "camera_angle_x" and "moving_labels".
     """
     tv = DYNAMIC_TEST_VIEWS if test_views is None else int(test_views)
