@@ -1,8 +1,10 @@
 """Few-shot benchmark: TensoRF vs FrugalNeRF and its ablations on the built-in scenes.
 
 Scenes: ``forward`` written as LLFF (LLFF protocol: every 8th view tests, n training
-views spread over the rest) and ``object`` written as DTU with 49 views (DTU protocol:
-train ids 25, 22, 28, ..., 25 test ids, masked metrics). Both carry synthetic monocular
+views spread over the rest), ``object`` written as DTU with 49 views (DTU protocol:
+train ids 25, 22, 28, ..., 25 test ids, masked metrics) and ``sequence``, the forward scene's
+first 31 views in grid order written as one RealEstate-10K sequence (protocol: frames 0, 10,
+20, 30 train, the other 27 frames test; FrugalNeRF's RE10K config; ray bounds 2 to 10.5). All carry synthetic monocular
 depth (GT depth through an unknown affine map plus 5 % noise) for the mono-depth
 configuration. Every run is a ``frugal-jax train`` command in its own process, into
 ``<out>/runs/<scene>-<views>v-<config>/``; finished runs are skipped, so the script
@@ -15,6 +17,7 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
     python experiments/bench_fewshot.py            # the full grid (hours on 2 CPU cores)
     python experiments/bench_fewshot.py --quick    # forward 2-view ablations + object 2-view
     python experiments/bench_fewshot.py --views 3 4 --scenes forward --only tensorf frugalnerf
+    python experiments/bench_fewshot.py --scenes sequence --only tensorf frugalnerf
 """
 
 from __future__ import annotations
@@ -47,15 +50,18 @@ CONFIGS = {
 #: shared CPU settings on top of --preset fast: 64 NDC samples, 1024 training rays (FrugalNeRF's fast
 #: preset adds 512 unseen-pose rays)
 COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
-SCENES = {"forward": ("llff", 24, None), "object": ("dtu", 49, "dtu")}  # format, views generated, protocol
+#: bench scene -> (built-in scene, format, views generated, extra `frugal-jax train` arguments); RE10K
+#: files record no bounds: the sequence gets the forward scene's (its LLFF bounds are 2.2 to 10.1)
+SCENES = {"forward": ("forward", "llff", 24, ()), "object": ("object", "dtu", 49, ("--protocol", "dtu")),
+          "sequence": ("forward", "re10k", 31, ("--bounds", "2", "10.5"))}
 
 
 def scene_dir(root: Path, name: str, width: int, height: int) -> Path:
     """Render and write a scene (with synthetic monocular depth) once."""
-    fmt, n_views, _ = SCENES[name]
+    builtin, fmt, n_views, _ = SCENES[name]
     folder = root / "scenes" / f"{name}-{fmt}-{width}x{height}"
     if not (folder / "done").is_file():
-        scene = make_scene(name, width=width, height=height, views=n_views, seed=0)
+        scene = make_scene(builtin, width=width, height=height, views=n_views, seed=0)
         write_scene(scene, fmt, folder)
         write_mono_depth(scene, folder, seed=0)
         (folder / "done").write_text("ok\n")
@@ -75,8 +81,7 @@ def run_one(root: Path, scene: str, views: int, config: str, width: int, height:
            "--eval-every", str(max(steps // 4, 1))]
     for k, v in overrides.items():
         cmd += ["--set", f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"]
-    if SCENES[scene][2]:
-        cmd += ["--protocol", SCENES[scene][2]]
+    cmd += list(SCENES[scene][3])
     print(f"== {out.name}: {' '.join(cmd[2:])}", flush=True)
     subprocess.run(cmd, check=True)  # one process per run: compiled code never piles up
     return json.loads((out / "metrics.json").read_text())
@@ -145,7 +150,7 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     plt.close(fig)
 
 
-def plan(quick: bool, views_list, scenes=tuple(SCENES)) -> list[tuple[str, int, str]]:
+def plan(quick: bool, views_list, scenes=("forward", "object")) -> list[tuple[str, int, str]]:
     if quick:
         return ([("forward", 2, c) for c in CONFIGS] + [("object", 2, c) for c in ("tensorf", "frugalnerf")])
     return [(s, v, c) for s in scenes for v in views_list for c in CONFIGS]
@@ -156,7 +161,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="experiments/results/fewshot")
     p.add_argument("--quick", action="store_true", help="forward 2-view ablations and object 2-view only")
     p.add_argument("--views", type=int, nargs="+", default=[2, 3, 4])
-    p.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    p.add_argument("--scenes", nargs="+", default=["forward", "object"], choices=list(SCENES))
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)

@@ -38,6 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--views", type=int, default=None, help="training views to keep (default all)")
     t.add_argument("--protocol", choices=("dtu",), default=None, help="few-shot split of DTU data (train ids "
                    "25, 22, 28, ..., the 25 standard test ids)")
+    t.add_argument("--bounds", type=float, nargs=2, default=None, metavar=("NEAR", "FAR"),
+                   help="ray distance bounds for RE10K data, which records none (default 1 100, pixelSplat's)")
     t.add_argument("--steps", type=int, default=None, help="training steps (default: the paper's)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default=None, help="run directory (default runs/<method>-<data>)")
@@ -262,7 +264,8 @@ def main(argv=None) -> int:
             distributed_init()  # a no-op unless JAX_NUM_PROCESSES > 1 (multi-host runs)
             metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
                                  width=args.width, height=args.height, preset=args.preset,
-                                 overrides=overrides, protocol=args.protocol, resume=args.resume,
+                                 overrides=overrides, protocol=args.protocol, bounds=args.bounds,
+                                 resume=args.resume,
                                  overwrite=args.overwrite, progress=not args.no_progress,
                                  eval_every=args.eval_every, ckpt_every=args.ckpt_every)
             print(_summary(metrics))

@@ -119,12 +119,13 @@ def _build(method: str, data: str, data_args: dict, config: dict):
 
 def train(method: str, data: str, out: str | Path, *, views: int | None = None, steps: int | None = None,
           seed: int = 0, width: int = 100, height: int = 100, preset: str = "paper", overrides: dict | None = None,
-          protocol: str | None = None, resume: bool = False,
+          protocol: str | None = None, bounds=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, eval_every: int = 0, ckpt_every: int = 1000,
           stop_after: int | None = None) -> dict:
     """Train ``method`` on ``data`` (a folder or a built-in scene name) into run directory ``out``.
 
-    ``protocol`` names a few-shot split of the data (``"dtu"``: DTU's train/test ids).
+    ``protocol`` names a few-shot split of the data (``"dtu"``: DTU's train/test ids); ``bounds``
+    gives (near, far) to data that records none (RE10K).
 
     Returns:
         the metrics written to ``metrics.json``.
@@ -133,6 +134,8 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
     data_args = {"views": views, "width": width, "height": height, "seed": seed}
     if protocol is not None:  # a named few-shot split (DTU's)
         data_args["protocol"] = protocol
+    if bounds is not None:
+        data_args["bounds"] = [float(b) for b in bounds]
     if resume and (Path(out) / "config.json").is_file():
         saved = read_json(Path(out) / "config.json")
         if saved["method"] != method:

@@ -129,6 +129,13 @@ def test_data_folder_without_scene_files(tmp_path, capsys):
         "poses_bounds.npy (llff), cameras.npz (dtu), frames/ + <sequence_id>.txt (re10k)")
 
 
+def test_bounds_for_data_that_records_its_own_are_refused(scene_dir, tmp_path, capsys):
+    assert _train(scene_dir, tmp_path / "run", "--bounds", "1", "5") == 2
+    assert _one_error_line(capsys) == (
+        f"bounds are for RE10K scenes, which record none; blender scenes carry their own ({scene_dir})")
+    assert not (tmp_path / "run").exists()
+
+
 # ----------------------------------------------------------------------------- train: output folder
 
 

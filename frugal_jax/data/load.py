@@ -61,7 +61,7 @@ def detect_format(path) -> str:
 
 def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsample: int | None = None,
                ndc: bool | None = None, white_background: bool = True, test_every: int = 8,
-               train_ids=None, test_ids=None, protocol: str | None = None) -> Scene:
+               train_ids=None, test_ids=None, protocol: str | None = None, bounds=None) -> Scene:
     """Load a scene folder into a :class:`Scene` (OpenCV axes, see :mod:`frugal_jax.cameras`).
 
     Args:
@@ -83,12 +83,13 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
         train_ids, test_ids: explicit view ids replacing the format's split.
         protocol: a named few-shot split; DTU only: "dtu" (train ids DTU_TRAIN_IDS in priority
             order, test ids DTU_TEST_IDS, see :mod:`frugal_jax.data.dtu`).
+        bounds: (near, far) ray distances for a format that records none; RE10K only.
 
     Monocular depth files ``<stem>.depth.npy`` / ``<stem>.depth.exr`` next to the images
     (all views or none) are read into ``Scene.mono_depth`` by every format.
 
     RE10K records no bounds: near = 1 and far = 100 (pixelSplat's values, ray distances;
-    ``meta["bounds_source"]``); :func:`frugal_jax.data.re10k.load_re10k` takes overrides.
+    ``meta["bounds_source"]``) unless ``bounds`` gives them.
 
     Dynamic formats (D-NeRF, DyNeRF) set ``Scene.times``; the static ones leave it None.
 
@@ -114,6 +115,8 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
     if fmt != "dtu" and protocol is not None:
         raise ValueError(f"protocol={protocol!r} is for DTU scenes, not {fmt} ({path}); LLFF's every-8th-view "
                          "and RE10K's 0/10/20/30 protocols are their defaults")
+    if bounds is not None and fmt != "re10k":
+        raise ValueError(f"bounds are for RE10K scenes, which record none; {fmt} scenes carry their own ({path})")
     if fmt == "transient":
         if downsample not in (None, 1) or train_ids is not None or test_ids is not None:
             raise ValueError(f"the transient format takes views only (no downsample, train_ids or test_ids) ({path})")
@@ -131,7 +134,17 @@ def load_scene(path, *, fmt: str | None = None, views: int | None = None, downsa
         return load_llff(path, views=views, downsample=downsample, ndc=ndc, test_every=test_every,
                          train_ids=train_ids, test_ids=test_ids)
     if fmt == "re10k":
+        near, far = (None, None) if bounds is None else _bounds_pair(bounds, path)
         return load_re10k(path, views=views, downsample=downsample, white_background=white_background,
-                          train_ids=train_ids, test_ids=test_ids)
+                          train_ids=train_ids, test_ids=test_ids, near=near, far=far)
     return load_dtu(path, views=views, downsample=downsample, white_background=white_background,
                     test_every=test_every, train_ids=train_ids, test_ids=test_ids, protocol=protocol)
+
+
+def _bounds_pair(bounds, path: Path) -> tuple[float, float]:
+    """``bounds`` as (near, far) floats (a tuple or a JSON list of two numbers)."""
+    try:
+        near, far = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds must be two numbers (near, far), got {bounds!r} ({path})") from None
+    return near, far

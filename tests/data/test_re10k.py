@@ -97,6 +97,17 @@ def test_bbox_holds_the_frusta_between_near_and_far(tmp_path):
         load_re10k(tmp_path, near=2.0, far=1.0)
 
 
+def test_load_scene_bounds_reach_re10k_only(tmp_path):
+    _fixture(tmp_path / "seq")
+    scene = load_scene(tmp_path / "seq", bounds=[0.5, 3.0])  # as a run's config.json stores them
+    assert (scene.near, scene.far) == (0.5, 3.0) and scene.meta["bounds_source"] == "given"
+    with pytest.raises(ValueError, match="two numbers"):
+        load_scene(tmp_path / "seq", bounds=(1.0,))
+    llff = write_scene(make_scene("forward", width=8, height=8, views=3, test_views=1), "llff", tmp_path / "llff")
+    with pytest.raises(ValueError, match="bounds are for RE10K"):
+        load_scene(llff, bounds=(0.5, 3.0))
+
+
 def test_downsample_scales_intrinsics_and_averages_frames(tmp_path):
     cam = _fixture(tmp_path)
     scene = load_scene(tmp_path, downsample=2)
