@@ -156,6 +156,17 @@ def plan(quick: bool, views_list, scenes=("forward", "object")) -> list[tuple[st
     return [(s, v, c) for s in scenes for v in views_list for c in CONFIGS]
 
 
+def finished_runs(root: Path) -> list[tuple[str, int, str]]:
+    """(scene, views, config) of every run under ``root/runs`` with its metrics, in plan order."""
+    order = {(s, v, c): i for i, (s, v, c) in enumerate(plan(False, range(1, 100), tuple(SCENES)))}
+    keys = []
+    for path in (root / "runs").glob("*/metrics.json"):
+        scene, views, config = path.parent.name.split("-", 2)
+        if scene in SCENES and config in CONFIGS and views.endswith("v") and views[:-1].isdigit():
+            keys.append((scene, int(views[:-1]), config))
+    return sorted(keys, key=order.__getitem__)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="experiments/results/fewshot")
@@ -166,10 +177,17 @@ def main(argv=None) -> None:
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--only", nargs="*", default=None, help="restrict to these configurations")
+    p.add_argument("--tabulate-only", action="store_true", help="train nothing: tables and plots of every "
+                   "finished run under --out")
     args = p.parse_args(argv)
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
-    keys = [k for k in plan(args.quick, args.views, args.scenes) if args.only is None or k[2] in args.only]
+    if args.tabulate_only:
+        keys = finished_runs(root)
+        if not keys:
+            raise SystemExit(f"{root / 'runs'}: no finished runs to tabulate")
+    else:
+        keys = [k for k in plan(args.quick, args.views, args.scenes) if args.only is None or k[2] in args.only]
     results = {k: run_one(root, *k, args.width, args.height, args.steps) for k in keys}
     rows = table_rows(results)
     write_tables(rows, root)
