@@ -4,7 +4,7 @@ A static / dynamic split that makes each space-time plane constant in time
 (:func:`.planes.time_reduced`) judges every point on its own. Content that moves through space
 goes, but an object that turns or pulses in place keeps its core: those points are occupied at
 every time, so their features barely vary. Removing the object needs a decision about the
-object, not the point. :func:`moving_voxels` makes it on a voxel grid over the field's box:
+object, not the point. :func:`moving_voxels` makes it on an occupancy grid over the field's box:
 
 1. **seeds**: alpha = 1 - exp(-sigma * voxel size) at ``T`` times (:func:`alpha_over_time`); a
    voxel is a seed where it is occupied (alpha above ``appear``) at one time and free (below
@@ -32,23 +32,19 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
+from ..render.occupancy import OccupancyGrid, dense_points
+
 CUBE = ndimage.generate_binary_structure(3, 3)  # 26 neighbours
 
 
-def grid_points(aabb, resolution: int) -> np.ndarray:
-    """(N^3, 3) voxel centres of an N^3 grid over the box ``aabb`` (2, 3), x-major (index i, j, k)."""
-    box = np.asarray(aabb, np.float64)
-    u = (np.arange(resolution) + 0.5) / resolution
-    unit = np.stack(np.meshgrid(u, u, u, indexing="ij"), -1).reshape(-1, 3)
-    return (box[0] + unit * (box[1] - box[0])).astype(np.float32)
-
-
 def alpha_over_time(field, resolution: int = 96, times: int = 16, chunk: int = 65536) -> np.ndarray:
-    """(T, N, N, N) alpha of one voxel's length, 1 - exp(-sigma(x, t) * voxel), at the voxel centres
-    of an N^3 grid over ``field.aabb`` and ``times`` evenly spread times in [0, 1]."""
-    aabb = np.asarray(field.aabb)
-    step = float((aabb[1] - aabb[0]).max()) / resolution
-    pts = grid_points(aabb, resolution)
+    """(T, N, N, N) alpha of one grid spacing, 1 - exp(-sigma(x, t) * spacing), at the N^3 grid points
+    spanning ``field.aabb`` corner to corner (:func:`frugal_jax.render.occupancy.dense_points`, the
+    points an :class:`~frugal_jax.render.occupancy.OccupancyGrid` looks up) and ``times`` evenly
+    spread times in [0, 1]."""
+    aabb = jnp.asarray(field.aabb)
+    step = float((aabb[1] - aabb[0]).max()) / (resolution - 1)
+    pts = np.asarray(dense_points(aabb, (resolution,) * 3), np.float32).reshape(-1, 3)
 
     @jax.jit
     def alpha(x, t):
@@ -104,27 +100,28 @@ def drop_small_components(mask: np.ndarray, min_size: int) -> np.ndarray:
 
 
 class MaskedDensity(eqx.Module):
-    """``field`` with zero density in the voxels of ``mask`` (an (N, N, N) grid over ``field.aabb``).
+    """``field`` with zero density where the grid ``removed`` is occupied (the voxels of
+    :func:`moving_voxels` on the points of :func:`alpha_over_time`).
 
     Renders like the field it wraps (density, colour and the shared-features path of
     :func:`frugal_jax.render.volume.render_rays`); times are passed through.
     """
 
     field: eqx.Module
-    mask: jax.Array  # (N, N, N) float32, 1 where the density is removed
+    removed: OccupancyGrid
+
+    @classmethod
+    def from_voxels(cls, field, voxels) -> "MaskedDensity":
+        """``field`` without the (N, N, N) bool ``voxels`` of a grid over ``field.aabb``."""
+        return cls(field, OccupancyGrid(mask=jnp.asarray(voxels, bool), aabb=jnp.asarray(field.aabb)))
 
     @property
     def aabb(self):
         return self.field.aabb
 
     def keep(self, x):
-        """(P,) 1 where the points x (P, 3) keep their density, 0 in masked voxels
-        (points outside the box take their nearest voxel's)."""
-        box = jax.lax.stop_gradient(self.field.aabb)
-        n = jnp.asarray(self.mask.shape)
-        idx = jnp.floor((x - box[0]) / (box[1] - box[0]) * n).astype(jnp.int32)
-        idx = jnp.clip(idx, 0, n - 1)
-        return 1.0 - self.mask[idx[:, 0], idx[:, 1], idx[:, 2]]
+        """(P,) 1 where the points x (P, 3) keep their density, 0 where they are removed."""
+        return 1.0 - self.removed(x).astype(x.dtype)
 
     def density(self, x, t=None):
         return self.field.density(x, t) * self.keep(x)

@@ -320,7 +320,7 @@ class PlaneRun:
         if split != "masked":
             return self.state.params.static_only(split)
         moving = moving_voxels(alpha_over_time(planes_of(self.state.params)))
-        return MaskedDensity(planes_of(self.state.params.static_only("median")), jnp.asarray(moving, jnp.float32))
+        return MaskedDensity.from_voxels(planes_of(self.state.params.static_only("median")), moving)
 
     def extra_renders(self, rundir, views) -> None:
         """The coefficient planes (WavePlanes) and, for dynamic runs, the static render

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from frugal_jax.fields.moving import (MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes, grid_points,
-                                     moving_voxels)
+from frugal_jax.fields.moving import MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes, moving_voxels
+from frugal_jax.render.occupancy import dense_points
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
 
 N, T = 40, 16
@@ -115,8 +115,8 @@ class Ramp(eqx.Module):
 def test_alpha_over_time_against_closed_form():
     box = np.array([[-1.0, -2.0, -1.0], [1.0, 2.0, 1.0]], np.float32)
     a = alpha_over_time(Ramp(jnp.asarray(box)), resolution=8, times=3, chunk=100)
-    pts = grid_points(box, 8).reshape(8, 8, 8, 3)
-    step = 4.0 / 8
+    pts = np.asarray(dense_points(jnp.asarray(box), (8, 8, 8)))
+    step = 4.0 / 7  # the largest extent over 7 spacings
     for k, t in enumerate((0.0, 0.5, 1.0)):
         np.testing.assert_allclose(a[k], np.where(pts[..., 0] > 0, 1 - np.exp(-20.0 * t * step), 0.0), rtol=1e-6)
 
@@ -126,15 +126,18 @@ def test_masked_density_zeroes_exactly_the_masked_voxels():
     key = jax.random.PRNGKey(0)
     planes = init_planes(DYNAMIC_AXES, (8, 8, 8, 4), 4, key)
     field = PlaneField((planes,), LinearDecoder(4, width=16, key=key), box, DYNAMIC_AXES, "hp")
-    mask = np.zeros((4, 4, 4), np.float32)
-    mask[1, 2, 3] = mask[0, 0, 0] = 1.0
-    masked = MaskedDensity(field, jnp.asarray(mask))
-    x = jnp.asarray(grid_points(np.asarray(box), 4))
+    mask = np.zeros((4, 4, 4), bool)
+    mask[1, 2, 3] = mask[0, 0, 0] = True
+    masked = MaskedDensity.from_voxels(field, mask)
+    x = dense_points(box, (4, 4, 4)).reshape(-1, 3)
     t = jnp.full(x.shape[0], 0.3)
     sigma, feat = field.density_and_features(x, t)
     m_sigma, m_feat = masked.density_and_features(x, t)
     np.testing.assert_array_equal(np.asarray(m_sigma), np.where(mask.reshape(-1) > 0, 0.0, np.asarray(sigma)))
     np.testing.assert_array_equal(np.asarray(m_feat), np.asarray(feat))
     np.testing.assert_array_equal(np.asarray(masked.density(x, t)), np.asarray(m_sigma))
+    near = x[1 * 16 + 2 * 4 + 3] - 0.3 * (2.0 / 3)  # within half a spacing of grid point (1, 2, 3), inside
+    outside = jnp.array([-1.2, -1.0, -1.0])  # beyond the box next to the removed corner point
+    np.testing.assert_array_equal(np.asarray(masked.keep(jnp.stack([near, outside]))), [0.0, 1.0])
     d = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), x.shape)
     np.testing.assert_array_equal(np.asarray(masked.rgb(x, d, t)), np.asarray(field.rgb(x, d, t)))
