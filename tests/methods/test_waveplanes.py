@@ -60,7 +60,7 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     np.testing.assert_allclose(read_png(out / "renders" / f"test_{v:03d}.png"), np.clip(full, 0, 1), atol=1 / 255)
     assert np.abs(full - still).max() > 0  # the space-time part contributes after training
     masked = run.static_field("masked")  # the median planes without the moving voxels
-    assert isinstance(masked, MaskedDensity) and masked.mask.shape == (96, 96, 96)
+    assert isinstance(masked, MaskedDensity) and masked.removed.mask.shape == (96, 96, 96)
     assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
