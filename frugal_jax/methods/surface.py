@@ -57,6 +57,7 @@ from ..train.rays import camera_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..train.unseen_poses import sphere_cameras
+from .tensorf import with_preset
 
 REFERENCE_STEPS = 250000
 
@@ -127,13 +128,9 @@ class SurfaceConfig:
             f = steps / base.steps
             base = dataclasses.replace(base, steps=steps, warmup_steps=max(1, round(base.warmup_steps * f)),
                                        level_update_steps=max(1, round(base.level_update_steps * f)))
-        if preset == "fast":
-            base = dataclasses.replace(base, **cls.fast_settings(scene, base.steps))
-        elif preset != "paper":
-            raise ValueError(f"unknown preset {preset!r}; use 'paper' or 'fast'")
-        if "photons" in overrides and "w_reflectivity" not in overrides:
+        if "photons" in overrides and "w_reflectivity" not in overrides:  # the fast preset keeps the weight
             overrides = dict(overrides, w_reflectivity=cls.reflectivity_weight(base, overrides["photons"]))
-        cfg = dataclasses.replace(base, **overrides)
+        cfg = with_preset(base, cls, scene, preset, overrides)
         check_config(cfg)
         return cfg
 
