@@ -1,4 +1,5 @@
-"""Shared test settings: float32 JAX on the CPU, a persistent compilation cache for speed."""
+"""Shared test settings: float32 JAX on the CPU, a persistent compilation cache for speed, a per-module
+scene cache."""
 
 import os
 
@@ -12,6 +13,7 @@ os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""),
                                     *(f for f in TEST_XLA_FLAGS if f not in os.environ.get("XLA_FLAGS", ""))]).strip()
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 #: The persistent compilation cache of this test process and the processes it starts. make test gives each
 #: of its parallel lanes its own (FRUGAL_JAX_TEST_CACHE): XLA aborts when it reads an entry another
@@ -20,3 +22,13 @@ TEST_CACHE = os.environ.setdefault("FRUGAL_JAX_TEST_CACHE",
                                    os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
 jax.config.update("jax_compilation_cache_dir", TEST_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory):
+    """A module's FRUGAL_JAX_CACHE (for modules that ask for it), so built-in scenes never land in the
+    home folder."""
+    path = tmp_path_factory.mktemp("cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FRUGAL_JAX_CACHE", str(path))
+        yield path

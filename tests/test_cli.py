@@ -24,18 +24,7 @@ from frugal_jax.methods.tensorf import TensoRFConfig
 ERROR = "frugal-jax: error: "
 
 
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    """FRUGAL_JAX_CACHE for the whole module, so built-in scenes never land in the home folder."""
-    path = tmp_path_factory.mktemp("cache")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FRUGAL_JAX_CACHE", str(path))
-        yield path
-
-
-@pytest.fixture(autouse=True)
-def _cache(cache_dir, monkeypatch):
-    monkeypatch.setenv("FRUGAL_JAX_CACHE", str(cache_dir))
+pytestmark = pytest.mark.usefixtures("cache_dir")  # built-in scenes render into a temporary cache
 
 
 @pytest.fixture(scope="module")
