@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
+from ..render.compositing import density_alpha
 from ..render.occupancy import OccupancyGrid, dense_points
 
 CUBE = ndimage.generate_binary_structure(3, 3)  # 26 neighbours
@@ -48,7 +49,7 @@ def alpha_over_time(field, resolution: int = 96, times: int = 16, chunk: int = 6
 
     @jax.jit
     def alpha(x, t):
-        return 1.0 - jnp.exp(-field.density(x, jnp.full(x.shape[0], t, x.dtype)) * step)
+        return density_alpha(field.density(x, jnp.full(x.shape[0], t, x.dtype)), step)
 
     out = np.empty((times, len(pts)), np.float32)
     for k, t in enumerate(np.linspace(0.0, 1.0, times)):

@@ -49,7 +49,7 @@ from ..losses.transient import (
     WeightVariance,
 )
 from ..metrics import mse_to_psnr
-from ..render.compositing import alpha_weights, composite
+from ..render.compositing import alpha_weights, composite, density_alpha
 from ..render.neus import render_sdf_rays
 from ..render.sampling import ray_jitter, stratified
 from ..render.transient import render_transient, time_integrated, weight_histogram
@@ -228,7 +228,7 @@ def render_density_rays(field, origins, directions, near, far, n_samples: int, k
     view = jnp.broadcast_to(directions[:, None, :], (B, N, 3)).reshape(-1, 3)
     sigma = field.density(points).reshape(B, N)
     weights, trans = jax.vmap(alpha_weights)(sigma, deltas)
-    alpha = -jnp.expm1(-jnp.maximum(sigma, 0.0) * deltas)
+    alpha = density_alpha(sigma, deltas)
     rgb = field.rgb(points, view).reshape(B, N, 3)
     out = jax.vmap(composite, in_axes=(0, 0, 0, None))(weights, rgb, t, None)
     out.update(weights=weights, alpha=alpha, transmittance=trans, t=t, deltas=deltas, sample_rgb=rgb)

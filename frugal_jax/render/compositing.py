@@ -13,9 +13,19 @@ import jax.numpy as jnp
 from ..math import safe_div
 
 
+def optical_depth(sigma, deltas):
+    """sigma * delta per sample, negative densities and steps counting as 0."""
+    return jnp.maximum(sigma, 0.0) * jnp.maximum(deltas, 0.0)
+
+
+def density_alpha(sigma, deltas):
+    """Opacity of each sample, 1 - exp(-sigma * delta) (accurate for small products)."""
+    return -jnp.expm1(-optical_depth(sigma, deltas))
+
+
 def alpha_weights(sigma, deltas):
     """Compositing weights (N,) and transmittance (N,) from densities (N,) and steps (N,)."""
-    x = jnp.maximum(sigma, 0.0) * jnp.maximum(deltas, 0.0)
+    x = optical_depth(sigma, deltas)
     alpha = -jnp.expm1(-x)
     excl = jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x[:-1])])
     trans = jnp.exp(-excl)

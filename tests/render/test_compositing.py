@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from frugal_jax.render.compositing import alpha_weights, composite
+from frugal_jax.render.compositing import alpha_weights, composite, density_alpha
 
 
 def oracle(sigma, deltas, rgb, t, bg):
@@ -34,6 +34,16 @@ def test_matches_float64_oracle():
         np.testing.assert_allclose(np.asarray(out["rgb"]), c64, atol=1e-5)
         np.testing.assert_allclose(float(out["depth"]), d64, rtol=1e-5)
         np.testing.assert_allclose(float(out["opacity"]), a64, atol=1e-6)
+
+
+def test_density_alpha_against_float64_oracle():
+    sigma = np.array([1e-9, 1e-3, 0.5, 20.0, 1e8, -3.0, 2.0])
+    deltas = np.array([1e-3, 0.01, 0.1, 0.1, 1.0, 0.1, -0.5])  # negative density or step: no opacity
+    expected = -np.expm1(-np.maximum(sigma, 0) * np.maximum(deltas, 0))
+    got = np.asarray(density_alpha(jnp.asarray(sigma, jnp.float32), jnp.asarray(deltas, jnp.float32)))
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=0)
+    w, t = alpha_weights(jnp.asarray(sigma, jnp.float32), jnp.asarray(deltas, jnp.float32))
+    np.testing.assert_allclose(np.asarray(w), got * np.asarray(t), rtol=1e-6)
 
 
 def test_huge_density_after_small_one_keeps_earlier_transmittance():
