@@ -127,7 +127,8 @@ def figures(root: Path, results: dict, conditions: list, size: int) -> None:
     gt_img = np.clip(scene.images[v] / scene.images[scene.train_ids].max(), 0, 1) ** (1 / 2.2)
     for c in conditions:
         rows.append([gt_img] + [shaded_mesh(run_dir(root, *c, m) / "mesh.ply", K, c2w, size, size) for m in METHODS])
-    plot_image_grid(rows, titles, root / "mesh_renders.png")
+    labels = [f"{views} views, {'clean' if not photons else f'{photons:g} ppp'}" for views, photons in conditions]
+    plot_image_grid(rows, titles, root / "mesh_renders.png", row_labels=labels)
 
     import matplotlib
     matplotlib.use("Agg")

@@ -47,8 +47,9 @@ def plot_psnr_panels(panels: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_image_grid(rows, titles, path: Path, panel_size=(2.1, 2.2)) -> None:
-    """Rows of RGB images (clipped to [0, 1], alpha dropped) as one figure, titles over the first row."""
+def plot_image_grid(rows, titles, path: Path, panel_size=(2.1, 2.2), row_labels=None) -> None:
+    """Rows of RGB images (clipped to [0, 1], alpha dropped) as one figure, titles over the first row
+    and ``row_labels`` (one per row) left of the first column."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -60,6 +61,9 @@ def plot_image_grid(rows, titles, path: Path, panel_size=(2.1, 2.2)) -> None:
             ax.axis("off")
             if i == 0:
                 ax.set_title(titles[j], fontsize=9)
+        if row_labels is not None:
+            axes[i][0].text(-0.06, 0.5, row_labels[i], transform=axes[i][0].transAxes, rotation=90,
+                            ha="right", va="center", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
