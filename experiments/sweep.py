@@ -22,8 +22,7 @@ The spec is JSON (or TOML for a ``.toml`` file)::
 * ``scenes``: built-in scene names or scene folders (relative paths are relative to the spec).
 * ``seeds``: one run per seed (default ``[0]``), passed as ``--seed``. A built-in scene is
   rendered once, with scene seed 0, into the cache and every run trains on that folder, so
-  seeds vary the initialisation and ray sampling, not the scene (``frugal-jax train --data
-  forward --seed S`` alone would also draw a new layout).
+  seeds vary the initialisation and ray sampling, not the scene.
 * ``train``: ``frugal-jax train`` flags shared by every run: steps, width, height, views,
   preset, protocol, eval_every, ckpt_every.
 * ``slurm`` / ``ray`` (optional): options for those backends (see below).

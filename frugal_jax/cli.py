@@ -41,7 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--bounds", type=float, nargs=2, default=None, metavar=("NEAR", "FAR"),
                    help="ray distance bounds for RE10K data, which records none (default 1 100, pixelSplat's)")
     t.add_argument("--steps", type=int, default=None, help="training steps (default: the paper's)")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=int, default=0, help="initialisation and ray-sampling seed")
+    t.add_argument("--scene-seed", type=int, default=0, help="layout seed of a built-in scene (default 0)")
     t.add_argument("--out", default=None, help="run directory (default runs/<method>-<data>)")
     t.add_argument("--width", type=int, default=100, help="built-in scene width")
     t.add_argument("--height", type=int, default=100, help="built-in scene height")
@@ -263,6 +264,7 @@ def main(argv=None) -> int:
             from .train.sharding import distributed_init
             distributed_init()  # a no-op unless JAX_NUM_PROCESSES > 1 (multi-host runs)
             metrics = runs.train(args.method, args.data, out, views=args.views, steps=args.steps, seed=args.seed,
+                                 scene_seed=args.scene_seed,
                                  width=args.width, height=args.height, preset=args.preset,
                                  overrides=overrides, protocol=args.protocol, bounds=args.bounds,
                                  resume=args.resume,

@@ -118,12 +118,15 @@ def _build(method: str, data: str, data_args: dict, config: dict):
 
 
 def train(method: str, data: str, out: str | Path, *, views: int | None = None, steps: int | None = None,
-          seed: int = 0, width: int = 100, height: int = 100, preset: str = "paper", overrides: dict | None = None,
+          seed: int = 0, scene_seed: int = 0, width: int = 100, height: int = 100, preset: str = "paper",
+          overrides: dict | None = None,
           protocol: str | None = None, bounds=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, eval_every: int = 0, ckpt_every: int = 1000,
           stop_after: int | None = None) -> dict:
     """Train ``method`` on ``data`` (a folder or a built-in scene name) into run directory ``out``.
 
+    ``seed`` seeds the initialisation and ray sampling; ``scene_seed`` the layout of a built-in scene
+    (ignored for folders), so runs that differ in ``seed`` train on the same scene.
     ``protocol`` names a few-shot split of the data (``"dtu"``: DTU's train/test ids); ``bounds``
     gives (near, far) to data that records none (RE10K).
 
@@ -131,7 +134,7 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
         the metrics written to ``metrics.json``.
     """
     request = {"steps": steps, "preset": preset, **dict(overrides or {}), "seed": seed}
-    data_args = {"views": views, "width": width, "height": height, "seed": seed}
+    data_args = {"views": views, "width": width, "height": height, "seed": scene_seed}
     if protocol is not None:  # a named few-shot split (DTU's)
         data_args["protocol"] = protocol
     if bounds is not None:

@@ -125,6 +125,14 @@ def test_bounds_for_data_that_records_its_own_are_refused(scene_dir, tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
+def test_seed_leaves_the_built_in_scene_alone(tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", "tensorf", "--data", "object", "--width", "12", "--height", "12", "--steps", "1",
+                 "--preset", "fast", "--no-progress", "--seed", "3", "--out", str(out)]) == 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["request"]["seed"] == 3 and saved["data_args"]["seed"] == 0
+
+
 # ----------------------------------------------------------------------------- train: output folder
 
 
