@@ -40,6 +40,7 @@ from benchlib import plot_psnr_panels, write_csv
 #: configuration -> (method, overrides)
 CONFIGS = {
     "tensorf": ("tensorf", {}),
+    "tensorf-w0": ("tensorf", {"weight_threshold": 0.0}),  # colour on every sample (black backgrounds)
     "frugalnerf": ("frugalnerf", {}),
     "geo-x10": ("frugalnerf", {"geo_weight": 0.1}),
     "no-geo": ("frugalnerf", {"geo_weight": 0.0}),
@@ -47,6 +48,8 @@ CONFIGS = {
     "bilinear": ("frugalnerf", {"downsample": "bilinear"}),
     "mono": ("frugalnerf", {"mono_weight": 0.05}),
 }
+#: configurations run only when --only names them
+ON_REQUEST = ("tensorf-w0",)
 #: shared CPU settings on top of --preset fast: 64 NDC samples, 1024 training rays (FrugalNeRF's fast
 #: preset adds 512 unseen-pose rays)
 COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
@@ -150,21 +153,23 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     plt.close(fig)
 
 
-def plan(quick: bool, views_list, scenes=("forward", "object")) -> list[tuple[str, int, str]]:
+def plan(quick: bool, views_list, scenes=("forward", "object"), only=None) -> list[tuple[str, int, str]]:
+    configs = [c for c in CONFIGS if c not in ON_REQUEST] if only is None else [c for c in CONFIGS if c in only]
     if quick:
-        return ([("forward", 2, c) for c in CONFIGS] + [("object", 2, c) for c in ("tensorf", "frugalnerf")])
-    return [(s, v, c) for s in scenes for v in views_list for c in CONFIGS]
+        return [("forward", 2, c) for c in configs] + [("object", 2, c) for c in ("tensorf", "frugalnerf")
+                                                      if only is None or c in only]
+    return [(s, v, c) for s in scenes for v in views_list for c in configs]
 
 
 def finished_runs(root: Path) -> list[tuple[str, int, str]]:
     """(scene, views, config) of every run under ``root/runs`` with its metrics, in plan order."""
-    order = {(s, v, c): i for i, (s, v, c) in enumerate(plan(False, range(1, 100), tuple(SCENES)))}
+    scenes, configs = list(SCENES), list(CONFIGS)
     keys = []
     for path in (root / "runs").glob("*/metrics.json"):
         scene, views, config = path.parent.name.split("-", 2)
         if scene in SCENES and config in CONFIGS and views.endswith("v") and views[:-1].isdigit():
             keys.append((scene, int(views[:-1]), config))
-    return sorted(keys, key=order.__getitem__)
+    return sorted(keys, key=lambda k: (scenes.index(k[0]), k[1], configs.index(k[2])))
 
 
 def main(argv=None) -> None:
@@ -176,7 +181,8 @@ def main(argv=None) -> None:
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)
-    p.add_argument("--only", nargs="*", default=None, help="restrict to these configurations")
+    p.add_argument("--only", nargs="*", default=None, help="restrict to these configurations (and run those "
+                   f"of {ON_REQUEST})")
     p.add_argument("--tabulate-only", action="store_true", help="train nothing: tables and plots of every "
                    "finished run under --out")
     args = p.parse_args(argv)
@@ -187,7 +193,7 @@ def main(argv=None) -> None:
         if not keys:
             raise SystemExit(f"{root / 'runs'}: no finished runs to tabulate")
     else:
-        keys = [k for k in plan(args.quick, args.views, args.scenes) if args.only is None or k[2] in args.only]
+        keys = plan(args.quick, args.views, args.scenes, args.only)
     results = {k: run_one(root, *k, args.width, args.height, args.steps) for k in keys}
     rows = table_rows(results)
     write_tables(rows, root)
