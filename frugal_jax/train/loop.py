@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import signal
 import time
+import warnings
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -73,6 +74,22 @@ def save(run, rundir: RunDir, train_seconds: float) -> Path:
     return save_checkpoint(rundir.file("checkpoints", CHECKPOINT_NAME), run.checkpoint_tree(), run.step, meta)
 
 
+#: steps after which a run that has never shaded a sample is reported as stuck
+UNSHADED_STEPS = 50
+
+
+def unshaded_warning(step: int, colour_evals: float) -> str | None:
+    """The warning for a run that has evaluated no colour in its first :data:`UNSHADED_STEPS` steps
+    (``colour_evals``: their total), else None. Colour is shaded only where a sample's compositing
+    weight exceeds ``weight_threshold`` (TensoRF's rule): a field that starts nearly empty gets no
+    weight above it, and where the background is black nothing else gives its density a gradient."""
+    if step != UNSHADED_STEPS or colour_evals > 0:
+        return None
+    return (f"no sample was shaded in the first {step} steps: every compositing weight stayed under "
+            "weight_threshold, so the field cannot leave its empty start (black background?); "
+            "try --set weight_threshold=0")
+
+
 def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int = 0, eval_views=None,
         ckpt_every: int = 1000, progress: bool = True, stop_after: int | None = None) -> dict:
     """Train ``run`` to ``steps`` steps, logging into ``rundir``.
@@ -92,6 +109,7 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
     start = run.step
     views = list(run.scene.test_ids[:3]) if eval_views is None else list(eval_views)
     dropped = {"density_overflow": 0.0, "color_overflow": 0.0}
+    colour_evals = 0.0
     bar = tqdm(total=steps, initial=start, disable=not progress, desc=run.name, dynamic_ncols=True)
     with rundir.curve(curve_terms(run), resume_step=start if rundir.resumed else None) as curve, _StopFlag() as flag:
         while run.step < steps:
@@ -101,6 +119,11 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
             step = run.step
             for k in dropped:
                 dropped[k] += logs[k]
+            if "color_evals" in logs and start == 0:  # a run that shaded before a resume is not stuck
+                colour_evals += float(logs["color_evals"])
+                message = unshaded_warning(step, colour_evals)
+                if message is not None:
+                    warnings.warn(message, RuntimeWarning, stacklevel=2)
             test_psnr = None
             if eval_every and step % eval_every == 0 and step < steps:
                 test_psnr = evaluate_views(run, views)["psnr"]
