@@ -11,8 +11,9 @@ object, not the point. :func:`moving_voxels` makes it on an occupancy grid over 
    ``vanish``) at another. Content that is there at every time, even where a field fitted to a
    monocular camera that teleports between frames lets its density waver, is no seed. Seed
    components under ``min_size`` voxels (blinking specks) are dropped;
-2. **growth**: the seeds grow by up to ``grow`` face-neighbour steps through voxels whose alpha range exceeds
-   ``loose`` (the blurred rim of a moving surface is occupied part of the time, never fully free);
+2. **growth**: the seeds grow by up to ``grow`` face-neighbour steps through voxels whose alpha
+   range exceeds ``loose`` (the blurred rim of a moving surface is occupied part of the time,
+   never fully free);
 3. **closing** (``closing`` voxels) joins the pieces of one moving object;
 4. **cores**: the holes of every axis-aligned slice of the mask are filled, so the
    always-occupied core of an object turning or pulsing in place goes with its moving shell;

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from frugal_jax.fields.moving import MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes, moving_voxels
+from frugal_jax.fields.moving import (MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes,
+                                     moving_voxels)
 from frugal_jax.render.occupancy import dense_points
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
 
@@ -41,7 +42,8 @@ def scene():
     waver[4:12, 30:38, 4:10] = True  # still content whose alpha swings between 0.35 and 0.8
     alpha, flying, turning = [], np.zeros_like(still), np.zeros_like(still)
     specks = rng.integers(0, N, size=(12, 3))
-    specks = specks[[not (still | ball((28, 28, 9), 12) | ball((8, 34, 7), 8))[tuple(p)] for p in specks]]  # isolated, off the objects
+    near_objects = still | ball((28, 28, 9), 12) | ball((8, 34, 7), 8)
+    specks = specks[[not near_objects[tuple(p)] for p in specks]]  # isolated, off the objects
     for k, t in enumerate(np.linspace(0, 1, T)):
         fly = ball((8 + 24 * t, 30, 30), 4)
         bar = turning_bar(np.pi * t)
