@@ -57,6 +57,8 @@ COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
 #: files record no bounds: the sequence gets the forward scene's (its LLFF bounds are 2.2 to 10.1)
 SCENES = {"forward": ("forward", "llff", 24, ()), "object": ("object", "dtu", 49, ("--protocol", "dtu")),
           "sequence": ("forward", "re10k", 31, ("--bounds", "2", "10.5"))}
+#: the scenes of the default grid (``sequence`` runs when --scenes names it)
+DEFAULT_SCENES = ("forward", "object")
 
 
 def scene_dir(root: Path, name: str, width: int, height: int) -> Path:
@@ -153,7 +155,7 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     plt.close(fig)
 
 
-def plan(quick: bool, views_list, scenes=("forward", "object"), only=None) -> list[tuple[str, int, str]]:
+def plan(quick: bool, views_list, scenes=DEFAULT_SCENES, only=None) -> list[tuple[str, int, str]]:
     configs = [c for c in CONFIGS if c not in ON_REQUEST] if only is None else [c for c in CONFIGS if c in only]
     if quick:
         return [("forward", 2, c) for c in configs] + [("object", 2, c) for c in ("tensorf", "frugalnerf")
@@ -177,7 +179,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="experiments/results/fewshot")
     p.add_argument("--quick", action="store_true", help="forward 2-view ablations and object 2-view only")
     p.add_argument("--views", type=int, nargs="+", default=[2, 3, 4])
-    p.add_argument("--scenes", nargs="+", default=["forward", "object"], choices=list(SCENES))
+    p.add_argument("--scenes", nargs="+", default=list(DEFAULT_SCENES), choices=list(SCENES))
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)

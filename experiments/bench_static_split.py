@@ -86,10 +86,10 @@ def split_row(still, full, gt_static, gt, mask, seen, depths, per_object) -> dic
     s = static_split_scores(still, full, gt_static, gt, mask)
     still_psnr = s["still_psnr"]
     s = static_split_scores(still, full, gt_static, gt, mask & seen)
+    d = depth_absent(*depths, mask)
     row = {"still_psnr": still_psnr, "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
-           "absent": s["moving_absent_where_rendered"],
-           **depth_absent(*depths, mask)}
-    row["depth_absent"] = row.pop("depth_absent_where_rendered")
+           "absent": s["moving_absent_where_rendered"], "depth_rendered": d["depth_rendered"],
+           "depth_absent": d["depth_absent_where_rendered"]}
     for label, m in per_object.items():
         s = static_split_scores(still, full, gt_static, gt, m & seen)
         row[f"seen_{label}"] = float(seen[m].mean())
