@@ -10,6 +10,9 @@ configuration. Every run is a ``frugal-jax train`` command in its own process, i
 ``<out>/runs/<scene>-<views>v-<config>/``; finished runs are skipped, so the script
 resumes.
 
+Depth L1 is scored against the scene's GT mesh (``gt_mesh.ply``, ray-cast per test pixel) in the loaded
+scene's units: NDC runs' ray parameter t' is mapped to z = near / (1 - t') within the scene's bounds.
+
 Writes ``<out>/bench_fewshot.{md,csv}``, ``<out>/psnr_vs_seconds.png`` (test PSNR
 against training seconds for every configuration) and ``<out>/depth_<scene>.png``
 (depth maps of a test view: GT, TensoRF, FrugalNeRF and FrugalNeRF's three scales).
@@ -18,6 +21,9 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
     python experiments/bench_fewshot.py --quick    # forward 2-view ablations + object 2-view
     python experiments/bench_fewshot.py --views 3 4 --scenes forward --only tensorf frugalnerf
     python experiments/bench_fewshot.py --scenes sequence --only tensorf frugalnerf
+    python experiments/bench_fewshot.py --scene-seed 1 --scenes forward --views 2 \
+        --only tensorf geo-w1 geo-w10 geo-w100 geo-metric --out experiments/results/fewshot_select
+                                                   # the L_geo weight probes on another layout
 """
 
 from __future__ import annotations
@@ -31,9 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
-from frugal_jax.data import make_scene, write_scene
+from frugal_jax.data import make_scene, resolve_data, write_scene
 from frugal_jax.data.synthetic import write_mono_depth
 from frugal_jax.io import read_exr
+from frugal_jax.mesh.raster import rasterize_view
 
 from benchlib import plot_psnr_panels, write_csv
 
@@ -42,14 +49,17 @@ CONFIGS = {
     "tensorf": ("tensorf", {}),
     "tensorf-w0": ("tensorf", {"weight_threshold": 0.0}),  # colour on every sample (black backgrounds)
     "frugalnerf": ("frugalnerf", {}),
-    "geo-x10": ("frugalnerf", {"geo_weight": 0.1}),
+    "geo-w1": ("frugalnerf", {"geo_weight": 1.0}),  # L_geo weight probes (NDC scenes: on the ray parameter)
+    "geo-w10": ("frugalnerf", {"geo_weight": 10.0}),
+    "geo-w100": ("frugalnerf", {"geo_weight": 100.0}),
+    "geo-metric": ("frugalnerf", {"geo_depth": "metric", "geo_weight": 0.01}),  # L_geo on world z, the code's weight
     "no-geo": ("frugalnerf", {"geo_weight": 0.0}),
     "single-scale": ("frugalnerf", {"scale_factors": (1,), "geo_weight": 0.0}),
     "bilinear": ("frugalnerf", {"downsample": "bilinear"}),
     "mono": ("frugalnerf", {"mono_weight": 0.05}),
 }
 #: configurations run only when --only names them
-ON_REQUEST = ("tensorf-w0",)
+ON_REQUEST = ("tensorf-w0", "geo-w1", "geo-w10", "geo-w100")
 #: shared CPU settings on top of --preset fast: 64 NDC samples, 1024 training rays (FrugalNeRF's fast
 #: preset adds 512 unseen-pose rays)
 COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
@@ -61,26 +71,27 @@ SCENES = {"forward": ("forward", "llff", 24, ()), "object": ("object", "dtu", 49
 DEFAULT_SCENES = ("forward", "object")
 
 
-def scene_dir(root: Path, name: str, width: int, height: int) -> Path:
-    """Render and write a scene (with synthetic monocular depth) once."""
+def scene_dir(root: Path, name: str, width: int, height: int, seed: int = 0) -> Path:
+    """Render and write a scene (with synthetic monocular depth) once; ``seed`` draws the built-in's layout."""
     builtin, fmt, n_views, _ = SCENES[name]
-    folder = root / "scenes" / f"{name}-{fmt}-{width}x{height}"
+    folder = root / "scenes" / (f"{name}-{fmt}-{width}x{height}" + (f"-seed{seed}" if seed else ""))
     if not (folder / "done").is_file():
-        scene = make_scene(builtin, width=width, height=height, views=n_views, seed=0)
+        scene = make_scene(builtin, width=width, height=height, views=n_views, seed=seed)
         write_scene(scene, fmt, folder)
         write_mono_depth(scene, folder, seed=0)
         (folder / "done").write_text("ok\n")
     return folder
 
 
-def run_one(root: Path, scene: str, views: int, config: str, width: int, height: int, steps: int) -> dict:
+def run_one(root: Path, scene: str, views: int, config: str, width: int, height: int, steps: int,
+            scene_seed: int = 0) -> dict:
     """Train one configuration with the CLI in its own process (or read its finished metrics)."""
     out = root / "runs" / f"{scene}-{views}v-{config}"
     if (out / "metrics.json").is_file():
         return json.loads((out / "metrics.json").read_text())
     method, extra = CONFIGS[config]
     overrides = {**COMMON, **extra}
-    data = scene_dir(root, scene, width, height)
+    data = scene_dir(root, scene, width, height, scene_seed)
     cmd = [sys.executable, "-m", "frugal_jax.cli", "train", method, "--data", str(data), "--views", str(views),
            "--steps", str(steps), "--preset", "fast", "--out", str(out), "--overwrite",
            "--eval-every", str(max(steps // 4, 1))]
@@ -92,13 +103,60 @@ def run_one(root: Path, scene: str, views: int, config: str, width: int, height:
     return json.loads((out / "metrics.json").read_text())
 
 
-def table_rows(results: dict) -> list[dict]:
+def mesh_depth(scene, view: int):
+    """GT depth of a view from the scene's mesh, in the units the run renders, and the hit mask.
+
+    NDC scenes: world z (the recentred LLFF frame's forward axis, which NDC's ray parameter t' measures
+    as ``t' = 1 - near / z``); others: distance along the unit pixel ray. None without a mesh.
+    """
+    mesh = scene.meta.get("mesh")
+    if mesh is None:
+        return None
+    r = rasterize_view(np.asarray(mesh.vertices), np.asarray(mesh.faces), scene.intrinsics[view], scene.c2w[view],
+                       scene.height, scene.width)
+    hit = (r.tri_id >= 0).reshape(scene.height, scene.width)
+    points = np.asarray(r.points, np.float64).reshape(scene.height, scene.width, 3)
+    if scene.ndc:
+        return points[..., 2], hit
+    return np.linalg.norm(points - scene.c2w[view][:3, 3], axis=-1), hit
+
+
+def rendered_depth(scene, depth: np.ndarray) -> np.ndarray:
+    """A run's depth render in :func:`mesh_depth`'s units: NDC t' becomes z = near / (1 - t'), clipped
+    to the scene's depth bounds (t' near 1 is infinitely far)."""
+    if not scene.ndc:
+        return depth
+    z = scene.meta["ndc_near"] / np.maximum(1.0 - depth.astype(np.float64), 1e-6)
+    return np.clip(z, scene.meta["bounds"].min(), scene.meta["bounds"].max())
+
+
+def depth_error(run_dir: Path):
+    """Mean over the test views of the L1 depth error on pixels that hit the GT mesh (and lie in the
+    object mask where the scene has masks), in the loaded scene's units; None without a GT mesh."""
+    saved = json.loads((run_dir / "config.json").read_text())
+    scene = resolve_data(saved["data"], **saved["data_args"])
+    errors = []
+    for v in scene.test_ids:
+        gt = mesh_depth(scene, int(v))
+        if gt is None:
+            return None
+        z, mask = gt
+        if scene.masks is not None:
+            mask &= scene.masks[v] > 0.5
+        pred = rendered_depth(scene, read_exr(run_dir / "depth" / f"test_{int(v):03d}.exr"))
+        errors.append(float(np.mean(np.abs(pred - z)[mask])))
+    return float(np.mean(errors))
+
+
+def table_rows(results: dict, depth_l1: dict | None = None) -> list[dict]:
+    """Table rows; ``depth_l1`` maps a result key to its :func:`depth_error` (else metrics.json's)."""
     rows = []
     for (scene, views, config), m in results.items():
         base = results.get((scene, views, "tensorf"))
         rows.append({"scene": scene, "views": views, "config": config, "psnr": m["psnr"],
                      "masked_psnr": m.get("masked_psnr"), "ssim": m["ssim"], "lpips": m.get("lpips"),
-                     "depth_l1": m.get("depth_l1"), "train_s": m["train_seconds"],
+                     "depth_l1": (depth_l1 or {}).get((scene, views, config), m.get("depth_l1")),
+                     "train_s": m["train_seconds"],
                      "flops_per_pixel": m["flops_per_pixel"], "samples_per_ray": m["samples_per_ray"],
                      "d_psnr_vs_tensorf": None if base is None else m["psnr"] - base["psnr"],
                      "time_ratio_vs_tensorf": None if base is None else m["train_seconds"] / base["train_seconds"]})
@@ -139,17 +197,24 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     if not ((frugal / "metrics.json").is_file() and (tensorf / "metrics.json").is_file()):
         return
     v = json.loads((frugal / "metrics.json").read_text())["test_views"][0]
+    saved = json.loads((frugal / "config.json").read_text())
+    data = resolve_data(saved["data"], **saved["data_args"])
     panels = [("TensoRF", read_exr(tensorf / "depth" / f"test_{v:03d}.exr")),
               ("FrugalNeRF", read_exr(frugal / "depth" / f"test_{v:03d}.exr"))]
     panels += [(f"FrugalNeRF x{f}", read_exr(frugal / "depth" / f"test_{v:03d}_x{f}.exr")) for f in (1, 4, 16)]
-    lo = min(float(np.percentile(d, 1)) for _, d in panels)
-    hi = max(float(np.percentile(d, 99)) for _, d in panels)
+    panels = [(title, rendered_depth(data, d)) for title, d in panels]
+    gt = mesh_depth(data, v)
+    if gt is not None:
+        panels.insert(0, ("GT (mesh)", np.where(gt[1], gt[0], np.nan)))
+    lo = min(float(np.nanpercentile(d, 1)) for _, d in panels)
+    hi = max(float(np.nanpercentile(d, 99)) for _, d in panels)
     fig, axes = plt.subplots(1, len(panels), figsize=(3 * len(panels), 2.6))
     for ax, (title, d) in zip(axes, panels):
         ax.imshow(d, cmap="turbo", vmin=lo, vmax=hi)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
-    fig.suptitle(f"{scene}, {views} views, test view {v} (rendered depth)", fontsize=10)
+    unit = "z, NDC t' mapped to z" if data.ndc else "ray distance"
+    fig.suptitle(f"{scene}, {views} views, test view {v}: depth ({unit}, scene units)", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / f"depth_{scene}.png", dpi=120)
     plt.close(fig)
@@ -183,6 +248,8 @@ def main(argv=None) -> None:
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--scene-seed", type=int, default=0, help="layout of the built-in scenes (1: the layout the "
+                   "L_geo weight was chosen on)")
     p.add_argument("--only", nargs="*", default=None, help="restrict to these configurations (and run those "
                    f"of {ON_REQUEST})")
     p.add_argument("--tabulate-only", action="store_true", help="train nothing: tables and plots of every "
@@ -196,8 +263,8 @@ def main(argv=None) -> None:
             raise SystemExit(f"{root / 'runs'}: no finished runs to tabulate")
     else:
         keys = plan(args.quick, args.views, args.scenes, args.only)
-    results = {k: run_one(root, *k, args.width, args.height, args.steps) for k in keys}
-    rows = table_rows(results)
+    results = {k: run_one(root, *k, args.width, args.height, args.steps, args.scene_seed) for k in keys}
+    rows = table_rows(results, {k: depth_error(root / "runs" / f"{k[0]}-{k[1]}v-{k[2]}") for k in keys})
     write_tables(rows, root)
     plot_curves(root, keys, root)
     for scene in SCENES:

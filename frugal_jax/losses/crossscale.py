@@ -26,6 +26,8 @@ from .reprojection import (geometric_adaptation_loss, ndc_t_to_z, patch_reprojec
 from .terms import as_weight
 
 SOURCES = ("scales", "novel")
+#: the depth L_geo compares on NDC scenes: the rendered ray parameter or world z
+DEPTHS = ("ray", "metric")
 
 
 def _scale_weights(w) -> jax.Array:
@@ -84,9 +86,10 @@ class GeometricAdaptation(eqx.Module):
     lowest-error scale, accepted when its error is under ``threshold``), and every
     scale's depth is pulled to it with confidence ``exp(-error)`` (squared L2,
     Eq. 8), scale ``s`` weighted by ``scale_weights[s]`` (the code's 1, 1/16, 1/256
-    for factors 1, 4, 16, i.e. ``1 / f^2``). Depths enter the loss in metric units: for
-    NDC scenes the rendered ray parameter t' is converted to world z, ``near / (1 - t')``,
-    as for the reprojection (so the code's weight 0.01 means the same on every scene).
+    for factors 1, 4, 16, i.e. ``1 / f^2``). The reprojection always uses metric depth. For
+    NDC scenes ``depth`` says which depth the loss compares: ``"ray"`` (the rendered NDC ray
+    parameter t' in [0, 1], as the code's loss on LLFF) or ``"metric"`` (world z,
+    ``near / (1 - t')``, unbounded towards t' = 1: far rays dominate the loss there).
 
     With ``novel`` the rays of ``out["novel"]`` join: patch size 1, their source
     colour is the finest scale's rendered colour (detached; the code's choice) and
@@ -102,6 +105,11 @@ class GeometricAdaptation(eqx.Module):
     novel: bool = eqx.field(default=True, static=True)
     ndc: bool = eqx.field(default=False, static=True)
     near: float = eqx.field(default=1.0, static=True)
+    depth: str = eqx.field(default="ray", static=True)
+
+    def __check_init__(self):
+        if self.depth not in DEPTHS:
+            raise ValueError(f"GeometricAdaptation: depth must be one of {DEPTHS}, not {self.depth!r}")
 
     def __call__(self, out, batch, params):
         views = batch["views"]
@@ -116,7 +124,7 @@ class GeometricAdaptation(eqx.Module):
             errors = jnp.concatenate([errors, n_err], axis=1)
             depths = [jnp.concatenate([a["depth"], b["depth"]]) for a, b in zip(train, novel)]
         stacked = jnp.stack(depths)
-        if self.ndc:  # the loss is on metric z (as the reprojection), not on the NDC ray parameter
+        if self.ndc and self.depth == "metric":
             stacked = ndc_t_to_z(stacked, self.near)
         pseudo = select_pseudo_depth(errors, stacked, self.threshold)
         loss = sum(self.scale_weights[s] * geometric_adaptation_loss(stacked[s:s + 1], pseudo.depth, pseudo.accepted,

@@ -34,7 +34,7 @@ from ..data.scene import Scene
 from ..fields.multiscale import MODES, multiscale_fields, scale_step, scale_view
 from ..io import write_exr, write_png
 from ..losses import DepthSmoothness, Distortion, Occlusion, PearsonDepth, Photometric, evaluate
-from ..losses.crossscale import GeometricAdaptation, PerScale
+from ..losses.crossscale import DEPTHS, GeometricAdaptation, PerScale
 from ..losses.reprojection import nearest_views, patch_offsets, sample_image
 from ..metrics import mse_to_psnr
 from ..render.volume import RenderSettings, render_rays
@@ -54,6 +54,8 @@ class FrugalNeRFConfig(TensoRFConfig):
         geo_weight, geo_threshold: L_geo's weight and the pseudo-depth acceptance threshold
             on the RMS patch error; geo_weight 0 is the ablation without geometric adaptation.
         geo_novel: unseen-pose rays join geometric adaptation (patch size 1).
+        geo_depth: on NDC scenes, the depth L_geo compares: "ray" (the NDC ray parameter in
+            [0, 1], the code's) or "metric" (world z, unbounded for far rays).
         coarse_color_weight: photometric weight of every coarser scale at step 0; it decays with
             the learning rate (times lr_decay_ratio by the end).
         novel_rays: rays from unseen poses per step, as novel_patch x novel_patch patches.
@@ -88,6 +90,7 @@ class FrugalNeRFConfig(TensoRFConfig):
     geo_weight: float = 0.01
     geo_threshold: float = 0.9
     geo_novel: bool = True
+    geo_depth: str = "ray"
     coarse_color_weight: float = 1.0
     novel_rays: int = 1024
     novel_patch: int = 2
@@ -101,6 +104,8 @@ class FrugalNeRFConfig(TensoRFConfig):
     def __post_init__(self):
         if self.downsample not in MODES:
             raise ValueError(f"downsample must be one of {MODES}, not {self.downsample!r}")
+        if self.geo_depth not in DEPTHS:
+            raise ValueError(f"geo_depth must be one of {DEPTHS}, not {self.geo_depth!r}")
         if self.patch_size < 1 or self.patch_size % 2 != 1:
             raise ValueError(f"patch_size must be a positive odd integer, not {self.patch_size}")
         if not self.scale_factors or self.scale_factors[0] != 1:
@@ -111,7 +116,12 @@ class FrugalNeRFConfig(TensoRFConfig):
 
     @classmethod
     def defaults_for(cls, scene: Scene) -> "FrugalNeRFConfig":
-        """The FrugalNeRF code's 2-view config for this kind of scene (LLFF, RealEstate-10K or DTU)."""
+        """The FrugalNeRF code's 2-view config for this kind of scene (LLFF, RealEstate-10K or DTU).
+
+        One departure: on NDC (LLFF) scenes L_geo compares the NDC ray parameter, as the code does,
+        but with weight 10 instead of the code's 0.01, at which it had no measurable effect here
+        (chosen on the built-in forward scene's layout seed 1; README, few-shot benchmark).
+        """
         base = cls()
         if scene.ndc:  # LLFF 2-view
             base = dataclasses.replace(
@@ -119,7 +129,7 @@ class FrugalNeRFConfig(TensoRFConfig):
                 lr_grid=0.08, lr_net=4e-3, lr_decay_ratio=0.025, density_components=(16, 4, 4),
                 app_components=(48, 12, 12), view_pe=0, feat_pe=0, density_activation="relu", l1_initial=0.0,
                 l1_rest=0.0, tv_density=0.1, tv_app=0.1, patch_size=5, coarse_color_weight=10.0,
-                smooth_weight=0.005, distortion_weight=5e-4)
+                smooth_weight=0.005, distortion_weight=5e-4, geo_weight=10.0)
         elif scene.fmt == "re10k":
             base = dataclasses.replace(
                 base, batch_rays=8192, n_voxel_init=128 ** 3, n_voxel_final=640 ** 3,
@@ -276,7 +286,8 @@ def frugal_objective(cfg: FrugalNeRFConfig, scene: Scene, l1_weight: float) -> d
     if cfg.geo_weight:
         terms["geo"] = GeometricAdaptation(scale_weights=[1.0 / f ** 2 for f in cfg.scale_factors],
                                            weight=cfg.geo_weight, threshold=cfg.geo_threshold,
-                                           novel=cfg.geo_novel and cfg.novel_rays > 0, ndc=scene.ndc, near=NDC_NEAR)
+                                           novel=cfg.geo_novel and cfg.novel_rays > 0, ndc=scene.ndc, near=NDC_NEAR,
+                                           depth=cfg.geo_depth)
     if cfg.distortion_weight:
         terms["distortion"] = PerScale(Distortion(), scale_weights=[1.0] * S, weight=cfg.distortion_weight)
     if cfg.smooth_weight and cfg.novel_rays:

@@ -94,6 +94,37 @@ def test_geometric_adaptation_against_the_direct_formula(scene):
     np.testing.assert_allclose(sum(float(logs[f"pick_{s}"]) for s in range(3)), 1.0, rtol=1e-6)
 
 
+@pytest.mark.parametrize("depth", ["ray", "metric"])
+def test_geometric_adaptation_on_ndc_scenes_compares_the_chosen_depth(scene, depth):
+    """NDC scenes render the ray parameter t'; the patches always warp with metric z = near / (1 - t'),
+    and L_geo compares t' ("ray", the code's) or z ("metric")."""
+    near = 1.0
+    to_ray = lambda z: np.asarray(rp.z_to_ndc_t(f32(z), near))
+    fns = (lambda z: to_ray(z) * 1.02, to_ray, lambda z: to_ray(z) * 0.97)
+    out, batch = _geo_inputs(scene, fns)
+    w = np.array([1.0, 1 / 16, 1 / 256])
+    loss, _ = GeometricAdaptation(scale_weights=w, novel=False, ndc=True, near=near, depth=depth)(out, batch, None)
+    p = batch["patch"]
+    K, c2w = batch["views"]["K"], batch["views"]["c2w"]
+    errors = np.stack([np.asarray(rp.patch_reprojection_error_views(p["rgb"], p["uv"], o["depth"], K[p["src"]],
+                                                                    c2w[p["src"]], batch["views"]["images"], p["dst"],
+                                                                    K[p["dst"]], c2w[p["dst"]], ndc=True, near=near))
+                       for o in out["scales"]])
+    t = np.stack([np.asarray(o["depth"], np.float64) for o in out["scales"]])
+    compared = t if depth == "ray" else near / (1.0 - t)
+    best = errors.argmin(0)
+    e, d = errors.min(0), compared[best, np.arange(t.shape[1])]
+    acc = e < 0.9
+    assert acc.any()
+    expect = sum(w[s] * np.sum(np.exp(-e[acc]) * (compared[s][acc] - d[acc]) ** 2) / acc.sum() for s in range(3))
+    np.testing.assert_allclose(float(loss), expect, rtol=1e-4)
+
+
+def test_geometric_adaptation_rejects_an_unknown_depth():
+    with pytest.raises(ValueError, match="depth must be one of"):
+        GeometricAdaptation(scale_weights=[1.0], depth="disparity")
+
+
 def test_geometric_adaptation_gradients_reach_every_scale_but_not_the_winner(scene):
     out, batch = _geo_inputs(scene, (lambda d: d, lambda d: d * 1.3))
     term = GeometricAdaptation(scale_weights=[1.0, 1.0], novel=False)

@@ -118,7 +118,7 @@ def test_unseen_poses_look_at_the_focus_and_stay_near_the_cameras(run):
 
 def test_config_defaults_and_refusals(run):
     cfg = FrugalNeRFConfig.for_scene(run.scene)
-    assert (cfg.patch_size, cfg.coarse_color_weight, cfg.geo_weight, cfg.steps) == (5, 10.0, 0.01, 5000)
+    assert (cfg.patch_size, cfg.coarse_color_weight, cfg.geo_weight, cfg.geo_depth, cfg.steps) == (5, 10.0, 10.0, "ray", 5000)
     obj = make_scene("object", width=8, height=8, views=6, test_views=1)
     assert FrugalNeRFConfig.for_scene(obj).patch_size == 15
     with pytest.raises(ValueError, match="odd"):
