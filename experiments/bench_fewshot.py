@@ -84,7 +84,7 @@ def scene_dir(root: Path, name: str, width: int, height: int, seed: int = 0) -> 
 
 
 def run_one(root: Path, scene: str, views: int, config: str, width: int, height: int, steps: int,
-            scene_seed: int = 0) -> dict:
+            scene_seed: int = 0, seed: int = 0) -> dict:
     """Train one configuration with the CLI in its own process (or read its finished metrics)."""
     out = root / "runs" / f"{scene}-{views}v-{config}"
     if (out / "metrics.json").is_file():
@@ -94,7 +94,7 @@ def run_one(root: Path, scene: str, views: int, config: str, width: int, height:
     data = scene_dir(root, scene, width, height, scene_seed)
     cmd = [sys.executable, "-m", "frugal_jax.cli", "train", method, "--data", str(data), "--views", str(views),
            "--steps", str(steps), "--preset", "fast", "--out", str(out), "--overwrite",
-           "--eval-every", str(max(steps // 4, 1))]
+           "--eval-every", str(max(steps // 4, 1)), "--seed", str(seed)]
     for k, v in overrides.items():
         cmd += ["--set", f"{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"]
     cmd += list(SCENES[scene][3])
@@ -248,6 +248,7 @@ def main(argv=None) -> None:
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=48)
     p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--seed", type=int, default=0, help="initialisation and ray-sampling seed of every run")
     p.add_argument("--scene-seed", type=int, default=0, help="layout of the built-in scenes (1: the layout the "
                    "L_geo weight was chosen on)")
     p.add_argument("--only", nargs="*", default=None, help="restrict to these configurations (and run those "
@@ -263,7 +264,7 @@ def main(argv=None) -> None:
             raise SystemExit(f"{root / 'runs'}: no finished runs to tabulate")
     else:
         keys = plan(args.quick, args.views, args.scenes, args.only)
-    results = {k: run_one(root, *k, args.width, args.height, args.steps, args.scene_seed) for k in keys}
+    results = {k: run_one(root, *k, args.width, args.height, args.steps, args.scene_seed, args.seed) for k in keys}
     rows = table_rows(results, {k: depth_error(root / "runs" / f"{k[0]}-{k[1]}v-{k[2]}") for k in keys})
     write_tables(rows, root)
     plot_curves(root, keys, root)
