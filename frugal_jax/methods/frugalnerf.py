@@ -120,7 +120,8 @@ class FrugalNeRFConfig(TensoRFConfig):
 
         One departure: on NDC (LLFF) scenes L_geo compares the NDC ray parameter, as the code does,
         but with weight 10 instead of the code's 0.01, at which it had no measurable effect here
-        (chosen on the built-in forward scene's layout seed 1; README, few-shot benchmark).
+        (the best weight probed on two layouts of the built-in forward scene; README, few-shot
+        benchmark).
         """
         base = cls()
         if scene.ndc:  # LLFF 2-view
