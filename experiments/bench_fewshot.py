@@ -40,6 +40,7 @@ import numpy as np
 from frugal_jax.data import make_scene, resolve_data, write_scene
 from frugal_jax.data.synthetic import write_mono_depth
 from frugal_jax.io import read_exr
+from frugal_jax.losses.reprojection import ndc_t_to_z
 from frugal_jax.mesh.raster import rasterize_view
 
 from benchlib import plot_psnr_panels, write_csv
@@ -126,15 +127,20 @@ def rendered_depth(scene, depth: np.ndarray) -> np.ndarray:
     to the scene's depth bounds (t' near 1 is infinitely far)."""
     if not scene.ndc:
         return depth
-    z = scene.meta["ndc_near"] / np.maximum(1.0 - depth.astype(np.float64), 1e-6)
+    z = np.asarray(ndc_t_to_z(depth, scene.meta["ndc_near"]), np.float64)
     return np.clip(z, scene.meta["bounds"].min(), scene.meta["bounds"].max())
+
+
+def run_scene(run_dir: Path):
+    """The scene a run trained on, loaded as its ``config.json`` records it."""
+    saved = json.loads((run_dir / "config.json").read_text())
+    return resolve_data(saved["data"], **saved["data_args"])
 
 
 def depth_error(run_dir: Path):
     """Mean over the test views of the L1 depth error on pixels that hit the GT mesh (and lie in the
     object mask where the scene has masks), in the loaded scene's units; None without a GT mesh."""
-    saved = json.loads((run_dir / "config.json").read_text())
-    scene = resolve_data(saved["data"], **saved["data_args"])
+    scene = run_scene(run_dir)
     errors = []
     for v in scene.test_ids:
         gt = mesh_depth(scene, int(v))
@@ -197,8 +203,7 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     if not ((frugal / "metrics.json").is_file() and (tensorf / "metrics.json").is_file()):
         return
     v = json.loads((frugal / "metrics.json").read_text())["test_views"][0]
-    saved = json.loads((frugal / "config.json").read_text())
-    data = resolve_data(saved["data"], **saved["data_args"])
+    data = run_scene(frugal)
     panels = [("TensoRF", read_exr(tensorf / "depth" / f"test_{v:03d}.exr")),
               ("FrugalNeRF", read_exr(frugal / "depth" / f"test_{v:03d}.exr"))]
     panels += [(f"FrugalNeRF x{f}", read_exr(frugal / "depth" / f"test_{v:03d}_x{f}.exr")) for f in (1, 4, 16)]
