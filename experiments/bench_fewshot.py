@@ -58,9 +58,12 @@ CONFIGS = {
     "single-scale": ("frugalnerf", {"scale_factors": (1,), "geo_weight": 0.0}),
     "bilinear": ("frugalnerf", {"downsample": "bilinear"}),
     "mono": ("frugalnerf", {"mono_weight": 0.05}),
+    # the DTU config's smoothness weight (50) is for 400x300 images: at 64x48 neighbouring depths differ
+    # ~6x more, their squares ~40x, so 50 / 40 is about the same pull per unit of depth gradient
+    "smooth-1": ("frugalnerf", {"smooth_weight": 1.0}),
 }
 #: configurations run only when --only names them
-ON_REQUEST = ("tensorf-w0", "geo-w1", "geo-w10", "geo-w100")
+ON_REQUEST = ("tensorf-w0", "geo-w1", "geo-w10", "geo-w100", "smooth-1")
 #: shared CPU settings on top of --preset fast: 64 NDC samples, 1024 training rays (FrugalNeRF's fast
 #: preset adds 512 unseen-pose rays)
 COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
