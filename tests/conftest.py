@@ -5,9 +5,9 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 #: The suite is bound by XLA's compile time (tiny shapes, few steps): LLVM's cheapest optimisation level
-#: compiles a training step in about 60 % of the time. It may sum in another order (the sharded-method test
-#: keeps the default level for that reason). Set here, before jax loads, so the CLI, sweep and notebook
-#: processes the tests start inherit it.
+#: compiles a training step in about 60 % of the time. It may sum in another order, so tests that compare
+#: two computations keep tolerances above float32 reordering. Set here, before jax loads, so the CLI,
+#: sweep, notebook and sharded-method processes the tests start inherit it.
 TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
 os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""),
                                     *(f for f in TEST_XLA_FLAGS if f not in os.environ.get("XLA_FLAGS", ""))]).strip()

@@ -29,9 +29,10 @@ TOL = 1e-5
 
 @pytest.fixture(scope="module")
 def sharded():
-    # only the device count: at the tests' cheapest LLVM level (conftest.py) FrugalNeRF's sharded Adam state
-    # differed from the single-device one by 1.07e-5 relative (summation order), over the 1e-5 tolerance
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=4",
+    # the tests' cheapest LLVM level (conftest.py) plus the device count: with FrugalNeRF's lowered learning
+    # rates every difference stays under 3e-6 at that level, and the subprocess compiles in half the time
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=flags,
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, str(SCRIPT)], check=False, env=env, cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
