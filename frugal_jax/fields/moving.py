@@ -22,7 +22,14 @@ object, not the point. :func:`moving_voxels` makes it on an occupancy grid over 
 Voxels that stay solid at every time (a still surface the moving content rests on) are added
 only by the core filling, never by the growth, closing or dilation.
 
-:class:`MaskedDensity` renders a field with zero density in the mask's voxels.
+Still content next to the moving content is the least certain part of a field reduced in time:
+a slab under a spinning box is seen only at the times the box leaves it, and the temporal median
+of the planes there mixes in the box. :func:`time_away` picks, for each voxel within ``radius`` of
+the mask, the sampled time at which the masked alpha around it is smallest: the time the moving
+content is farthest away.
+
+:class:`MaskedDensity` renders a field with zero density in the mask's voxels and, given the full
+dynamic field and those times, evaluates the voxels around the mask at them.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..render.compositing import density_alpha
-from ..render.occupancy import OccupancyGrid, dense_points
+from ..render.occupancy import OccupancyGrid, dense_points, nearest_grid_point
 
 CUBE = ndimage.generate_binary_structure(3, 3)  # 26 neighbours
 
@@ -94,6 +101,21 @@ def moving_voxels(alpha, *, appear: float = 0.3, vanish: float = 0.05, min_size:
     return mask
 
 
+def time_away(alpha, mask, radius: int = 1) -> np.ndarray:
+    """(N, N, N) float32: for each voxel outside ``mask`` and within ``radius`` voxels of it (26-neighbour
+    steps), the time in [0, 1] of the ``T`` evenly spread samples of ``alpha`` (T, N, N, N) at which the
+    largest masked alpha within ``radius`` voxels of it is smallest (the earliest such time); -1 elsewhere."""
+    alpha, mask = np.asarray(alpha), np.asarray(mask, bool)
+    if alpha.ndim != 4 or alpha.shape[1:] != mask.shape:
+        raise ValueError(f"alpha (T, N, N, N) and mask (N, N, N) disagree: {alpha.shape} and {mask.shape}")
+    if radius < 1:
+        raise ValueError(f"radius must be at least 1 voxel, got {radius}")
+    nearby = ndimage.maximum_filter(np.where(mask, alpha, 0.0), size=(1,) + (2 * radius + 1,) * 3, mode="constant")
+    times = np.linspace(0.0, 1.0, alpha.shape[0])[nearby.argmin(0)]
+    band = ndimage.binary_dilation(mask, structure=CUBE, iterations=radius) & ~mask
+    return np.where(band, times, -1.0).astype(np.float32)
+
+
 def drop_small_components(mask: np.ndarray, min_size: int) -> np.ndarray:
     """``mask`` without its 26-connected components of fewer than ``min_size`` voxels."""
     labels, n = ndimage.label(mask, structure=CUBE)
@@ -103,19 +125,31 @@ def drop_small_components(mask: np.ndarray, min_size: int) -> np.ndarray:
 
 class MaskedDensity(eqx.Module):
     """``field`` with zero density where the grid ``removed`` is occupied (the voxels of
-    :func:`moving_voxels` on the points of :func:`alpha_over_time`).
+    :func:`moving_voxels` on the points of :func:`alpha_over_time`) and, where ``away`` (a grid of
+    times over the same box, -1 off its band: :func:`time_away`) holds a time, the ``dynamic`` field at
+    that time instead of ``field``.
 
     Renders like the field it wraps (density, colour and the shared-features path of
-    :func:`frugal_jax.render.volume.render_rays`); times are passed through.
+    :func:`frugal_jax.render.volume.render_rays`); times are passed through to ``field``. ``dynamic``
+    must share ``field``'s decoder (a :class:`~frugal_jax.fields.planes.PlaneField` and its
+    ``static_only`` part do), so that its features decode with ``field.rgb_from_features``.
     """
 
     field: eqx.Module
     removed: OccupancyGrid
+    dynamic: eqx.Module | None = None
+    away: jax.Array | None = None
 
     @classmethod
-    def from_voxels(cls, field, voxels) -> "MaskedDensity":
-        """``field`` without the (N, N, N) bool ``voxels`` of a grid over ``field.aabb``."""
-        return cls(field, OccupancyGrid(mask=jnp.asarray(voxels, bool), aabb=jnp.asarray(field.aabb)))
+    def from_voxels(cls, field, voxels, dynamic=None, away=None) -> "MaskedDensity":
+        """``field`` without the (N, N, N) bool ``voxels`` of a grid over ``field.aabb``; with ``dynamic`` and
+        ``away`` (N, N, N) from :func:`time_away`, ``dynamic`` at those times around them."""
+        if (dynamic is None) != (away is None):
+            raise ValueError("pass both the dynamic field and its times away, or neither")
+        if away is not None and np.shape(away) != np.shape(voxels):
+            raise ValueError(f"times away {np.shape(away)} and removed voxels {np.shape(voxels)} disagree")
+        return cls(field, OccupancyGrid(mask=jnp.asarray(voxels, bool), aabb=jnp.asarray(field.aabb)), dynamic,
+                   None if away is None else jnp.asarray(away, jnp.float32))
 
     @property
     def aabb(self):
@@ -125,15 +159,25 @@ class MaskedDensity(eqx.Module):
         """(P,) 1 where the points x (P, 3) keep their density, 0 where they are removed."""
         return 1.0 - self.removed(x).astype(x.dtype)
 
-    def density(self, x, t=None):
-        return self.field.density(x, t) * self.keep(x)
+    def time_at(self, x):
+        """(P,) the time at which ``dynamic`` gives the points x (P, 3), -1 where ``field`` does."""
+        inside, idx = nearest_grid_point(x, self.aabb, self.away.shape)
+        return jnp.where(inside, self.away[idx[..., 0], idx[..., 1], idx[..., 2]], -1.0)
 
     def density_and_features(self, x, t=None):
         sigma, feat = self.field.density_and_features(x, t)
+        if self.dynamic is not None:
+            when = self.time_at(x)
+            near = when >= 0.0
+            sigma_near, feat_near = self.dynamic.density_and_features(x, jnp.where(near, when, 0.0).astype(x.dtype))
+            sigma, feat = jnp.where(near, sigma_near, sigma), jnp.where(near[:, None], feat_near, feat)
         return sigma * self.keep(x), feat
 
+    def density(self, x, t=None):
+        return self.density_and_features(x, t)[0]
+
     def rgb(self, x, d, t=None):
-        return self.field.rgb(x, d, t)
+        return self.rgb_from_features(self.density_and_features(x, t)[1], d)
 
     def rgb_from_features(self, feat, d):
         return self.field.rgb_from_features(feat, d)

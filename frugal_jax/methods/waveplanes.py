@@ -23,7 +23,7 @@ import numpy as np
 import optax
 
 from ..data.scene import Scene
-from ..fields.moving import MaskedDensity, alpha_over_time, moving_voxels
+from ..fields.moving import MaskedDensity, alpha_over_time, moving_voxels, time_away
 from ..fields.planes import STATIC_REDUCTIONS
 from ..fields.waveplanes import WavePlanes
 from ..io import write_png
@@ -42,7 +42,8 @@ from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets,
 
 #: How :meth:`WavePlanesRun.static_field` removes the moving content: each space-time plane made constant
 #: in time (:data:`frugal_jax.fields.planes.STATIC_REDUCTIONS`), or ``"masked"``: the median planes with
-#: zero density in the voxels of the moving content (:mod:`frugal_jax.fields.moving`).
+#: zero density in the voxels of the moving content and the full field around them at the time that content
+#: is away (:mod:`frugal_jax.fields.moving`).
 STATIC_SPLITS = (*STATIC_REDUCTIONS, "masked")
 
 
@@ -315,12 +316,17 @@ class PlaneRun:
         time, ``"identity"`` zeroes every space-time coefficient (the paper's split; see
         :func:`frugal_jax.fields.planes.time_reduced`), ``"masked"`` also removes the density of the
         voxels whose alpha changes over time, whole objects with their cores
-        (:func:`frugal_jax.fields.moving.moving_voxels`)."""
+        (:func:`frugal_jax.fields.moving.moving_voxels`), and renders the voxels next to them with the
+        full field at the time the moving content is farthest from them
+        (:func:`frugal_jax.fields.moving.time_away`)."""
         split = check_static_split(self.cfg.static_split if split is None else split)
         if split != "masked":
             return self.state.params.static_only(split)
-        moving = moving_voxels(alpha_over_time(planes_of(self.state.params)))
-        return MaskedDensity.from_voxels(planes_of(self.state.params.static_only("median")), moving)
+        full = planes_of(self.state.params)
+        alpha = alpha_over_time(full)
+        moving = moving_voxels(alpha)
+        return MaskedDensity.from_voxels(planes_of(self.state.params.static_only("median")), moving,
+                                         dynamic=full, away=time_away(alpha, moving))
 
     def extra_renders(self, rundir, views) -> None:
         """The coefficient planes (WavePlanes) and, for dynamic runs, the static render

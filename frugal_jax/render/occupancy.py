@@ -22,16 +22,22 @@ class OccupancyGrid(eqx.Module):
 
     def __call__(self, points):
         """Occupied flags (...,) for world points (..., 3); outside the box is empty."""
-        res = jnp.asarray(self.mask.shape)
-        xn = (points - self.aabb[0]) / (self.aabb[1] - self.aabb[0])
-        inside = jnp.all((xn >= 0.0) & (xn <= 1.0), axis=-1)
-        idx = jnp.clip(jnp.round(xn * (res - 1)).astype(jnp.int32), 0, res - 1)
+        inside, idx = nearest_grid_point(points, self.aabb, self.mask.shape)
         return inside & self.mask[idx[..., 0], idx[..., 1], idx[..., 2]]
 
     @property
     def fraction(self):
         """Occupied fraction of the voxels."""
         return jnp.mean(self.mask.astype(jnp.float32))
+
+
+def nearest_grid_point(points, aabb, shape):
+    """Whether world points (..., 3) lie in the box ``aabb``, and the (..., 3) index of their nearest
+    point of the grid of ``shape`` spanning the box corner to corner (:func:`dense_points`)."""
+    res = jnp.asarray(shape)
+    xn = (points - aabb[0]) / (aabb[1] - aabb[0])
+    inside = jnp.all((xn >= 0.0) & (xn <= 1.0), axis=-1)
+    return inside, jnp.clip(jnp.round(xn * (res - 1)).astype(jnp.int32), 0, res - 1)
 
 
 def dense_points(aabb, reso):

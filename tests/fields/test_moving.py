@@ -8,7 +8,7 @@ import pytest
 from scipy import ndimage
 
 from frugal_jax.fields.moving import (MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes,
-                                     moving_voxels)
+                                     moving_voxels, time_away)
 from frugal_jax.render.occupancy import dense_points
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
 
@@ -143,3 +143,52 @@ def test_masked_density_zeroes_exactly_the_masked_voxels():
     np.testing.assert_array_equal(np.asarray(masked.keep(jnp.stack([near, outside]))), [0.0, 1.0])
     d = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), x.shape)
     np.testing.assert_array_equal(np.asarray(masked.rgb(x, d, t)), np.asarray(field.rgb(x, d, t)))
+
+
+def test_time_away_is_when_the_masked_alpha_nearby_is_smallest():
+    rng = np.random.default_rng(2)
+    alpha = rng.uniform(size=(5, 9, 9, 9)).astype(np.float32)
+    mask = np.zeros((9, 9, 9), bool)
+    mask[3:5, 4, 4] = True
+    away = time_away(alpha, mask, radius=1)
+    times = np.linspace(0.0, 1.0, 5)
+    band = ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3), bool)) & ~mask
+    assert band.sum() == 3 * 4 * 3 - 2 and (away[~band] == -1.0).all()
+    for i, j, k in zip(*np.nonzero(band)):
+        box = (slice(None), slice(max(i - 1, 0), i + 2), slice(max(j - 1, 0), j + 2), slice(max(k - 1, 0), k + 2))
+        nearby = np.where(mask[box[1:]], alpha[box], 0.0).reshape(5, -1).max(1)  # brute force per voxel
+        assert away[i, j, k] == times[np.argmin(nearby)]
+    with pytest.raises(ValueError, match="disagree"):
+        time_away(alpha, mask[:8])
+
+
+class Drift(eqx.Module):
+    """A closed-form dynamic field: sigma = 10 (1 + t) + x, features (sigma, t, 0), colour = features."""
+
+    aabb: jax.Array
+
+    def density_and_features(self, x, t):
+        sigma = 10.0 * (1.0 + t) + x[:, 0]
+        return sigma, jnp.stack([sigma, t, jnp.zeros_like(t)], -1)
+
+    def rgb_from_features(self, feat, d):
+        return feat
+
+
+def test_masked_density_takes_the_dynamic_field_at_the_times_away():
+    box = jnp.asarray([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    removed = np.zeros((4, 4, 4), bool)
+    removed[1, 1, 1] = True
+    away = np.full((4, 4, 4), -1.0, np.float32)
+    away[1, 1, 2], away[2, 1, 1] = 0.25, 1.0
+    field = MaskedDensity.from_voxels(Drift(box), removed, dynamic=Drift(box), away=away)
+    x = dense_points(box, (4, 4, 4)).reshape(-1, 3)
+    t = jnp.full(x.shape[0], 0.5)
+    sigma, feat = field.density_and_features(x, t)
+    when = np.where(away.reshape(-1) >= 0, away.reshape(-1), 0.5)  # elsewhere the time passed in
+    expected = np.where(removed.reshape(-1), 0.0, 10.0 * (1.0 + when) + np.asarray(x[:, 0]))
+    np.testing.assert_allclose(np.asarray(sigma), expected, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(feat[:, 1]), when)
+    np.testing.assert_allclose(np.asarray(field.rgb(x, x, t)), np.asarray(feat))
+    with pytest.raises(ValueError, match="both"):
+        MaskedDensity.from_voxels(Drift(box), removed, away=away)

@@ -61,6 +61,7 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     assert np.abs(full - still).max() > 0  # the space-time part contributes after training
     masked = run.static_field("masked")  # the median planes without the moving voxels
     assert isinstance(masked, MaskedDensity) and masked.removed.mask.shape == (96, 96, 96)
+    assert masked.away.shape == (96, 96, 96) and masked.dynamic.dynamic  # the full field around the mask
     assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
