@@ -29,10 +29,10 @@ TOL = 1e-5
 
 @pytest.fixture(scope="module")
 def sharded():
-    # the tests' cheapest LLVM level (conftest.py) plus the device count: with FrugalNeRF's lowered learning
-    # rates every difference stays under 3e-6 at that level, and the subprocess compiles in half the time
-    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=flags,
+    # the subprocess inherits the tests' cheapest LLVM level (conftest.py) and adds the device count itself: with
+    # FrugalNeRF's lowered learning rates every difference stays under 3e-6 at that level, and it compiles in half
+    # the time
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
                PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, str(SCRIPT)], check=False, env=env, cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
