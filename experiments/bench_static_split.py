@@ -5,7 +5,8 @@ Trains WavePlanes (HP, ``--preset fast``) on the ``dynamic`` scene for each step
 Then for each run and each static split (:data:`frugal_jax.methods.waveplanes.STATIC_SPLITS`:
 ``identity``, the paper's zeroed space-time coefficients; the temporal ``median`` / ``mean`` of
 each space-time plane; ``masked``, the median planes without the voxels whose alpha changes
-over time, :mod:`frugal_jax.fields.moving`), scores the static render of the 20 test views
+over time and with the full field around them at the time that content is away,
+:mod:`frugal_jax.fields.moving`), scores the static render of the 20 test views
 against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 
 * still PSNR: static render against the full render on pixels that show no moving object;
