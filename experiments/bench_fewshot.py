@@ -50,7 +50,7 @@ CONFIGS = {
     "tensorf": ("tensorf", {}),
     "tensorf-w0": ("tensorf", {"weight_threshold": 0.0}),  # colour on every sample (black backgrounds)
     "frugalnerf": ("frugalnerf", {}),
-    "geo-w1": ("frugalnerf", {"geo_weight": 1.0}),  # L_geo weight probes (on the NDC ray parameter, or metric ray distance)
+    "geo-w1": ("frugalnerf", {"geo_weight": 1.0}),  # L_geo weight probes (NDC ray parameter or metric distance)
     "geo-w10": ("frugalnerf", {"geo_weight": 10.0}),
     "geo-w100": ("frugalnerf", {"geo_weight": 100.0}),
     "geo-metric": ("frugalnerf", {"geo_depth": "metric", "geo_weight": 0.01}),  # L_geo on world z, the code's weight
