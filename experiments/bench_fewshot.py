@@ -24,6 +24,9 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
     python experiments/bench_fewshot.py --scene-seed 1 --scenes forward --views 2 \
         --only tensorf geo-w1 geo-w10 geo-w100 geo-metric --out experiments/results/fewshot_select
                                                    # the L_geo weight probes on another layout
+    python experiments/bench_fewshot.py --scene-seed 1 --seed 1 --scenes forward --views 2 \
+        --only tensorf scales-1-4-16 scales-1-4-8 scales-1-4 scales-1-2-4 geo-w100 \
+        --out experiments/results/fewshot_scales/layout1_seed1      # the scale-factor probes
 """
 
 from __future__ import annotations
@@ -61,11 +64,16 @@ CONFIGS = {
     # the DTU config's smoothness weight (50) is for 400x300 images: at 64x48 neighbouring depths differ
     # ~6x more, their squares ~40x, so 50 / 40 is about the same pull per unit of depth gradient
     "smooth-1": ("frugalnerf", {"smooth_weight": 1.0}),
+    "scales-1-4-16": ("frugalnerf", {"scale_factors": (1, 4, 16)}),  # the paper's factors (fast default: 1, 2, 4)
+    "scales-1-2-4": ("frugalnerf", {"scale_factors": (1, 2, 4)}),  # scale-factor probes (layout 1)
+    "scales-1-4-8": ("frugalnerf", {"scale_factors": (1, 4, 8)}),
+    "scales-1-4": ("frugalnerf", {"scale_factors": (1, 4)}),
 }
 #: configurations run only when --only names them
-ON_REQUEST = ("tensorf-w0", "geo-w1", "geo-w10", "geo-w100", "smooth-1")
+ON_REQUEST = ("tensorf-w0", "geo-w1", "geo-w10", "geo-w100", "smooth-1", "scales-1-4-16", "scales-1-2-4",
+              "scales-1-4-8", "scales-1-4")
 #: shared CPU settings on top of --preset fast: 64 NDC samples, 1024 training rays (FrugalNeRF's fast
-#: preset adds 512 unseen-pose rays)
+#: preset adds 512 unseen-pose rays and scale factors 1, 2, 4)
 COMMON = {"ndc_samples": 64, "batch_rays": 1024, "eval_chunk": 4096}
 #: bench scene -> (built-in scene, format, views generated, extra `frugal-jax train` arguments); RE10K
 #: files record no bounds: the sequence gets the forward scene's (its LLFF bounds are 2.2 to 10.1)
@@ -209,7 +217,8 @@ def plot_depths(root: Path, scene: str, views: int, out: Path) -> None:
     data = run_scene(frugal)
     panels = [("TensoRF", read_exr(tensorf / "depth" / f"test_{v:03d}.exr")),
               ("FrugalNeRF", read_exr(frugal / "depth" / f"test_{v:03d}.exr"))]
-    panels += [(f"FrugalNeRF x{f}", read_exr(frugal / "depth" / f"test_{v:03d}_x{f}.exr")) for f in (1, 4, 16)]
+    factors = json.loads((frugal / "config.json").read_text())["config"]["scale_factors"]
+    panels += [(f"FrugalNeRF x{f}", read_exr(frugal / "depth" / f"test_{v:03d}_x{f}.exr")) for f in factors]
     panels = [(title, rendered_depth(data, d)) for title, d in panels]
     gt = mesh_depth(data, v)
     if gt is not None:

@@ -1,8 +1,8 @@
 """FrugalNeRF (Lin et al., CVPR 2025): few-shot radiance fields on multi-scale shared voxels.
 
 One TensoRF VM field is rendered at several scales (strided views of the same
-planes and lines, :mod:`frugal_jax.fields.multiscale`, factors 1, 4, 16) with a
-per-scale sample step. Every step renders a batch of training rays and a batch of
+planes and lines, :mod:`frugal_jax.fields.multiscale`, factors 1, 4, 16; 1, 2, 4 with the fast
+preset's 8x smaller grid) with a per-scale sample step. Every step renders a batch of training rays and a batch of
 2x2 patches from unseen poses at every scale, and the objective combines
 
 * per-scale photometric MSE (the coarse scales' weight decays with the learning rate),
@@ -41,6 +41,10 @@ from ..render.volume import RenderSettings, render_rays
 from ..train.rays import NDC_NEAR, camera_rays, view_rays
 from ..train.sharding import constrain_batch, on_mesh
 from .tensorf import TensoRFConfig, TensoRFRun, as_images, build_objective, fast_preset, render_image_rays
+
+
+#: ``--preset fast``'s scale factors (see :meth:`FrugalNeRFConfig.fast_settings`)
+FAST_SCALE_FACTORS = (1, 2, 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,8 +144,16 @@ class FrugalNeRFConfig(TensoRFConfig):
 
     @classmethod
     def fast_settings(cls, scene: Scene, steps: int) -> dict:
-        """TensoRF's fast preset plus 512 unseen-pose rays per step (the code: as many as training rays)."""
-        return {**fast_preset(scene, steps), "novel_rays": 512}
+        """TensoRF's fast preset plus 512 unseen-pose rays per step (the code: as many as training rays)
+        and scale factors (1, 2, 4).
+
+        The paper's factors (1, 4, 16) are for the code's 640^3 grid, whose coarsest scale is 40^3. The
+        fast grid is sized to the images (80^3 at 64 x 48), so there factor 16 keeps 5 points per axis
+        and 4 of 64 samples per ray: that scale's depth takes one of 4 values, and as a pseudo depth it
+        drags the other scales to them (README, few-shot benchmark: 1, 2, 4 was chosen on another
+        layout of the forward scene).
+        """
+        return {**fast_preset(scene, steps), "novel_rays": 512, "scale_factors": FAST_SCALE_FACTORS}
 
     def lr_factor(self) -> float:
         """Per-step learning-rate factor: lr_decay_ratio ** (1 / steps)."""

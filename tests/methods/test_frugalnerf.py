@@ -10,8 +10,8 @@ from frugal_jax import cameras, runs
 from frugal_jax.data import load_scene, make_scene, write_scene
 from frugal_jax.io import read_curve, read_exr
 from frugal_jax.losses.reprojection import patch_offsets
-from frugal_jax.methods.frugalnerf import (FrugalNeRFConfig, FrugalNeRFRun, effective_factors, novel_poses,
-                                           sample_novel_batch, sample_train_batch)
+from frugal_jax.methods.frugalnerf import (FAST_SCALE_FACTORS, FrugalNeRFConfig, FrugalNeRFRun, effective_factors,
+                                           novel_poses, sample_novel_batch, sample_train_batch)
 from frugal_jax.train.rays import NDC_NEAR
 
 STEPS = 30
@@ -36,14 +36,14 @@ def test_run_directory_has_per_scale_depth_and_acceptance(full_run):
     out, metrics = full_run
     assert metrics["method"] == "frugalnerf" and metrics["steps"] == STEPS
     assert metrics["lpips"] is None and "LPIPS" in metrics["lpips_note"]
-    assert json.loads((out / "config.json").read_text())["config"]["scale_factors"] == [1, 4, 16]
+    assert json.loads((out / "config.json").read_text())["config"]["scale_factors"] == list(FAST_SCALE_FACTORS)
     tests = metrics["test_views"]
     for v in tests:
-        for f in (1, 4, 16):
+        for f in FAST_SCALE_FACTORS:
             assert read_exr(out / "depth" / f"test_{v:03d}_x{f}.exr").shape == (20, 24)
             assert (out / "renders" / f"test_{v:03d}_depth_x{f}.png").is_file()
     curve = read_curve(out / "curve.csv")
-    for col in ("rgb", "geo", "distortion", "smooth", "psnr_x4", "psnr_x16", "geo_accept", "geo_pick_0"):
+    for col in ("rgb", "geo", "distortion", "smooth", "psnr_x2", "psnr_x4", "geo_accept", "geo_pick_0"):
         assert col in curve, col
     acc = np.asarray(curve["geo_accept"])
     assert np.all((acc >= 0) & (acc <= 1)) and acc[-1] > 0
