@@ -155,23 +155,23 @@ class MaskedDensity(eqx.Module):
     def aabb(self):
         return self.field.aabb
 
-    def keep(self, x):
-        """(P,) 1 where the points x (P, 3) keep their density, 0 where they are removed."""
-        return 1.0 - self.removed(x).astype(x.dtype)
-
-    def time_at(self, x):
-        """(P,) the time at which ``dynamic`` gives the points x (P, 3), -1 where ``field`` does."""
-        inside, idx = nearest_grid_point(x, self.aabb, self.away.shape)
-        return jnp.where(inside, self.away[idx[..., 0], idx[..., 1], idx[..., 2]], -1.0)
+    def _voxel_values(self, x):
+        """(P,) whether the points x (P, 3) are removed, and (P,) the time at which ``dynamic`` gives
+        them (-1 where ``field`` does, always -1 without ``dynamic``): one grid lookup for both."""
+        inside, idx = nearest_grid_point(x, self.aabb, self.removed.mask.shape)
+        i, j, k = idx[..., 0], idx[..., 1], idx[..., 2]
+        removed = inside & self.removed.mask[i, j, k]
+        when = jnp.full(x.shape[:-1], -1.0) if self.away is None else jnp.where(inside, self.away[i, j, k], -1.0)
+        return removed, when
 
     def density_and_features(self, x, t=None):
+        removed, when = self._voxel_values(x)
         sigma, feat = self.field.density_and_features(x, t)
         if self.dynamic is not None:
-            when = self.time_at(x)
             near = when >= 0.0
             sigma_near, feat_near = self.dynamic.density_and_features(x, jnp.where(near, when, 0.0).astype(x.dtype))
             sigma, feat = jnp.where(near, sigma_near, sigma), jnp.where(near[:, None], feat_near, feat)
-        return sigma * self.keep(x), feat
+        return jnp.where(removed, 0.0, sigma), feat
 
     def density(self, x, t=None):
         return self.density_and_features(x, t)[0]

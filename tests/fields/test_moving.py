@@ -140,7 +140,10 @@ def test_masked_density_zeroes_exactly_the_masked_voxels():
     np.testing.assert_array_equal(np.asarray(masked.density(x, t)), np.asarray(m_sigma))
     near = x[1 * 16 + 2 * 4 + 3] - 0.3 * (2.0 / 3)  # within half a spacing of grid point (1, 2, 3), inside
     outside = jnp.array([-1.2, -1.0, -1.0])  # beyond the box next to the removed corner point
-    np.testing.assert_array_equal(np.asarray(masked.keep(jnp.stack([near, outside]))), [0.0, 1.0])
+    pts, tt = jnp.stack([near, outside]), jnp.full(2, 0.3)
+    kept = np.asarray(field.density(pts, tt))
+    assert kept[0] != 0.0
+    np.testing.assert_array_equal(np.asarray(masked.density(pts, tt)), [0.0, kept[1]])
     d = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), x.shape)
     np.testing.assert_array_equal(np.asarray(masked.rgb(x, d, t)), np.asarray(field.rgb(x, d, t)))
 
