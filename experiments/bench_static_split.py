@@ -21,9 +21,15 @@ against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
   (:func:`frugal_jax.metrics.split.depth_absent`): among the pixels where the full render's depth
   is the object's, the share where the static render's depth is the exact static depth's.
 
+A second table scores each static render against the field itself instead of the exact scene
+(:func:`object_free_reference`, :func:`frugal_jax.metrics.split.own_reference_scores`): the full render
+at the times the moving content is elsewhere. It
+separates what the split leaves of the moving content from what the field gets wrong behind it.
+
 Writes ``<out>/static_split.{md,csv}`` and ``<out>/static_split.png``.
 
-    python experiments/bench_static_split.py                     # 500 and 2000 steps (about 25 min)
+    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 30 min)
+    python experiments/bench_static_split.py --configs hp zam --steps 2000   # HP against ZAM fusion
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_dynamic import open_with_exact_scene, run_dir, run_one
+from bench_dynamic import CONFIGS, open_with_exact_scene, run_dir, run_one
 from benchlib import plot_image_grid, write_csv
 
 COMMON = {"batch_rays": 1024, "ndc_samples": 64}
@@ -78,11 +84,35 @@ def seen_in_training(exact, ids, train_ids, mask) -> np.ndarray:
     return out
 
 
-def split_row(still, full, gt_static, gt, mask, seen, depths, per_object) -> dict:
+def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
+    """(N, H, W, 3): for test views ``ids``, the full render's median colour over the ``times`` evenly spread
+    times at which, from the view's camera, the exact scene shows no moving object at the pixel or its 8
+    neighbours; NaN where there is no such time. It is what the trained field itself shows where the
+    moving content is not, so a static render scored against it is judged without the field's own
+    reconstruction error."""
+    from scipy import ndimage
+
+    from frugal_jax.data.synthetic.dynamic import moving_first_hits
+
+    h, w = exact.height, exact.width
+    out = np.full((len(ids), h, w, 3), np.nan)
+    for n, v in enumerate(ids):
+        renders, free = [], []
+        for t in np.linspace(0.0, 1.0, times):
+            hit = moving_first_hits(exact.meta["spec_at"](float(t)), exact.intrinsics[v], exact.c2w[v], h, w)
+            free.append(~ndimage.binary_dilation(hit, structure=np.ones((3, 3), bool)))
+            renders.append(np.clip(trained.render_view(int(v), time=float(t))["rgb"], 0, 1))
+        free, renders = np.stack(free), np.stack(renders)
+        some = free.any(0)
+        out[n][some] = np.nanmedian(np.where(free[..., None], renders, np.nan)[:, some], axis=0)
+    return out
+
+
+def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:
     """Colour and depth scores of one static render against the full one (see the module docs):
     ``seen`` from :func:`seen_in_training`, ``depths`` = (static render, full render, exact static,
-    exact) opaque depths."""
-    from frugal_jax.metrics.split import depth_absent, static_split_scores
+    exact) opaque depths, ``reference`` from :func:`object_free_reference`."""
+    from frugal_jax.metrics.split import depth_absent, own_reference_scores, static_split_scores
 
     s = static_split_scores(still, full, gt_static, gt, mask)
     still_psnr = s["still_psnr"]
@@ -90,12 +120,15 @@ def split_row(still, full, gt_static, gt, mask, seen, depths, per_object) -> dic
     d = depth_absent(*depths, mask)
     row = {"still_psnr": still_psnr, "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
            "absent": s["moving_absent_where_rendered"], "depth_rendered": d["depth_rendered"],
-           "depth_absent": d["depth_absent_where_rendered"]}
+           "depth_absent": d["depth_absent_where_rendered"],
+           **own_reference_scores(still, full, reference, gt_static, gt, mask, seen)}
     for label, m in per_object.items():
         s = static_split_scores(still, full, gt_static, gt, m & seen)
         row[f"seen_{label}"] = float(seen[m].mean())
         row[f"rendered_{label}"], row[f"absent_{label}"] = s["moving_rendered"], s["moving_absent_where_rendered"]
         row[f"depth_absent_{label}"] = depth_absent(*depths, m)["depth_absent_where_rendered"]
+        own = own_reference_scores(still, full, reference, gt_static, gt, m, seen)
+        row.update({f"{key}_{label}": value for key, value in own.items()})
     return row
 
 
@@ -110,6 +143,7 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict]:
     gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
     per_object = object_masks(exact, ids)
     seen = seen_in_training(exact, ids, trained.scene.train_ids, mask)
+    reference = object_free_reference(trained, exact, ids)
 
     def render(field=None):
         outs = [trained.render_view(int(v), field=field) for v in ids]
@@ -121,7 +155,8 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict]:
     rows, pictures = [], {"ground truth": gt[:3], "full render": full[:3]}
     for split in splits:
         still, still_depth = render(trained.static_field(split))
-        scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object)
+        scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object,
+                           reference)
         rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores})
         pictures[f"static: {split}"] = still[:3]
     pictures["exact static"] = gt_static[:3]
@@ -143,6 +178,13 @@ def write_table(rows: list[dict], labels, out: Path) -> None:
         lines.append(f"| {r['run']} | {r['steps']} | {r['psnr']:.2f} | {r['split']} | {r['still_psnr']:.2f} | "
                      f"{_pct(r['moving_seen'])} | {_pct(r['moving_rendered'])} | "
                      f"{_pct(r['absent'])} / {_pct(r['depth_absent'])} | {per} |")
+    lines += ["", "Against the field's own render at the times the moving content is elsewhere: absent % "
+              "(the reference's own absent % against the exact images, share of pixels with a reference %)", "",
+              "| run | static split | all | " + " | ".join(labels) + " |", "|" + "---|" * (3 + len(labels))]
+    for r in rows:
+        own = [f"{_pct(r[f'absent_own{k}'])} ({_pct(r[f'reference_absent{k}'])}, {_pct(r[f'with_reference{k}'])})"
+               for k in ["", *(f"_{label}" for label in labels)]]
+        lines.append(f"| {r['run']} | {r['split']} | " + " | ".join(own) + " |")
     (out / "static_split.md").write_text("\n".join(lines) + "\n")
 
 
@@ -153,18 +195,27 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="experiments/results/static_split")
     p.add_argument("--steps", type=int, nargs="+", default=[500, 2000])
+    p.add_argument("--configs", nargs="+", default=["hp"], choices=[k for k in CONFIGS if k.startswith(("hp", "z"))],
+                   help="WavePlanes configurations of bench_dynamic.py to train (fusion, levels, L1)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for every run, also named in the run directory (e.g. n_features=32)")
     args = p.parse_args(argv)
+    overrides = dict(kv.split("=", 1) for kv in args.set)
+    tag = "".join(f"-{k}{v}" for k, v in overrides.items())
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
     rows, pictures = [], {}
-    for steps in args.steps:
-        run_one(root, "dynamic", "hp", steps, COMMON, suffix=f"-{steps}")
-        run_rows, pictures = score_run(run_dir(root, "dynamic", "hp", f"-{steps}"), STATIC_SPLITS)
-        rows += run_rows
+    for config in args.configs:
+        for steps in args.steps:
+            run_one(root, "dynamic", config, steps, {**COMMON, **overrides}, suffix=f"{tag}-{steps}")
+            run_rows, run_pictures = score_run(run_dir(root, "dynamic", config, f"{tag}-{steps}"), STATIC_SPLITS)
+            rows += run_rows
+            if config == args.configs[0]:
+                pictures = run_pictures
     write_table(rows, MOVING_LABELS, root)
     names = list(pictures)
     plot_image_grid([tuple(pictures[n][i] for n in names) for i in range(3)], names, root / "static_split.png",
-                    panel_size=(2.0, 2.2))  # the longest run's first 3 test views
+                    panel_size=(2.0, 2.2))  # the first configuration's longest run, first 3 test views
     print((root / "static_split.md").read_text())
 
 

@@ -9,6 +9,10 @@ Colour judges (b) only where the content behind the object was ever seen: a slab
 that turns in place is hidden in every frame, so no split can know its colour. Its geometry can
 still be judged: :func:`depth_absent` asks whether the static render's rays end at the static
 surface rather than on the object.
+
+Both also count how well the field reconstructs what lies behind. :func:`own_reference_scores` takes
+that out: it scores the static render against the field's own render of each pixel at times when no
+moving object covers it.
 """
 
 from __future__ import annotations
@@ -82,3 +86,36 @@ def depth_absent(static_depth, full_depth, static_gt_depth, full_gt_depth, movin
     absent = np.abs(s - sg) < np.abs(s - fg)
     return {"depth_rendered": float(rendered.sum() / m.sum()) if m.any() else None,
             "depth_absent_where_rendered": float(absent[rendered].mean()) if rendered.any() else None}
+
+
+def _closer(a, b, c) -> np.ndarray:
+    """(...) bool: ``a`` is closer to ``b`` than to ``c`` (squared distance over the last axis)."""
+    return np.sum((a - b) ** 2, -1) < np.sum((a - c) ** 2, -1)
+
+
+def own_reference_scores(static_render, full_render, reference, static_gt, full_gt, moving_mask, seen=None) -> dict:
+    """The split scored against the field itself.
+
+    Args:
+        static_render, full_render, static_gt, full_gt, moving_mask: as for :func:`static_split_scores`.
+        reference: (..., H, W, 3) the field's render of each pixel at times when no moving object covers it,
+            NaN where there is no such time.
+        seen: (..., H, W) bool, where what lies behind the moving content was seen in training (default all).
+
+    Returns:
+        dict over the masked pixels where the full render shows the object (closer to ``full_gt``) and a
+        reference exists: ``with_reference`` (their share of the pixels showing the object),
+        ``absent_own`` (share where the static render is closer to the reference than to the full
+        render) and, where also ``seen``, ``reference_absent`` (share where the reference is closer to
+        ``static_gt`` than to ``full_gt``: how often the field itself shows the static content there);
+        None where no pixel qualifies.
+    """
+    s, f, r = (np.asarray(a, np.float64) for a in (static_render, full_render, reference))
+    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    m = np.asarray(moving_mask, bool)
+    seen = np.ones_like(m) if seen is None else np.asarray(seen, bool)
+    shown = m & _closer(f, fg, sg)
+    has = shown & np.isfinite(r).all(-1)
+    return {"with_reference": float(has.sum() / shown.sum()) if shown.any() else None,
+            "absent_own": float(_closer(s, r, f)[has].mean()) if has.any() else None,
+            "reference_absent": float(_closer(r, sg, fg)[has & seen].mean()) if (has & seen).any() else None}

@@ -12,7 +12,7 @@ from frugal_jax.data.synthetic import make_dynamic_rig
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
-from frugal_jax.metrics.split import depth_absent, opaque_depth, static_split_scores
+from frugal_jax.metrics.split import depth_absent, opaque_depth, own_reference_scores, static_split_scores
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
@@ -153,6 +153,19 @@ def test_split_scores_on_exact_images():
     assert ok_d["depth_absent_where_rendered"] == 1.0 and wrong_d["depth_absent_where_rendered"] == 0.0
     front = mask & (s.depth != s.meta["static_depth"])  # centre ray on a moving object (the mask counts sub-pixels)
     assert ok_d["depth_rendered"] == front.sum() / mask.sum() > 0.5
+    shown = mask & (np.abs(full - still).sum(-1) > 0)
+    half = still.copy()
+    half[..., : still.shape[-2] // 2, :] = np.nan  # no reference on the left half
+    own_ok = own_reference_scores(still, full, half, still, full, mask)
+    assert own_ok["absent_own"] == 1.0 and own_ok["reference_absent"] == 1.0
+    left = np.zeros(mask.shape, bool)
+    left[..., : still.shape[-2] // 2] = True
+    assert own_ok["with_reference"] == pytest.approx((shown & ~left).sum() / shown.sum())
+    assert 0 < own_ok["with_reference"] < 1
+    own_wrong = own_reference_scores(full, full, full, still, full, mask)  # the objects left in, and in the reference
+    assert own_wrong["absent_own"] == 0.0 and own_wrong["reference_absent"] == 0.0 and own_wrong["with_reference"] == 1.0
+    none_seen = own_reference_scores(still, full, still, still, full, mask, seen=np.zeros_like(mask))
+    assert none_seen["absent_own"] == 1.0 and none_seen["reference_absent"] is None
 
 
 def test_cli_fusion_and_time_refusals(wave_run, tmp_path, capsys):
