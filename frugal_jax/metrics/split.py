@@ -20,6 +20,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def _closer(a, b, c) -> np.ndarray:
+    """(...) bool: ``a`` is closer to ``b`` than to ``c`` (squared distance over the last axis)."""
+    return np.sum((a - b) ** 2, -1) < np.sum((a - c) ** 2, -1)
+
+
 def pooled_masked_psnr(pred, gt, mask) -> float:
     """PSNR of the squared error pooled over every masked pixel (and channel) of every view."""
     mse = float(np.mean(((pred - gt) ** 2)[mask]))
@@ -51,8 +56,8 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
     if m.any():
         out["moving_psnr_static_gt"] = pooled_masked_psnr(s, sg, m)
         out["moving_psnr_full_gt"] = pooled_masked_psnr(s, fg, m)
-        closer = np.sum((s - sg) ** 2, -1) < np.sum((s - fg) ** 2, -1)
-        rendered = m & (np.sum((f - fg) ** 2, -1) < np.sum((f - sg) ** 2, -1))
+        closer = _closer(s, sg, fg)
+        rendered = m & _closer(f, fg, sg)
         out["moving_absent"] = float(closer[m].mean())
         out["moving_rendered"] = float(rendered.sum() / m.sum())
         out["moving_absent_where_rendered"] = float(closer[rendered].mean()) if rendered.any() else None
@@ -86,11 +91,6 @@ def depth_absent(static_depth, full_depth, static_gt_depth, full_gt_depth, movin
     absent = np.abs(s - sg) < np.abs(s - fg)
     return {"depth_rendered": float(rendered.sum() / m.sum()) if m.any() else None,
             "depth_absent_where_rendered": float(absent[rendered].mean()) if rendered.any() else None}
-
-
-def _closer(a, b, c) -> np.ndarray:
-    """(...) bool: ``a`` is closer to ``b`` than to ``c`` (squared distance over the last axis)."""
-    return np.sum((a - b) ** 2, -1) < np.sum((a - c) ** 2, -1)
 
 
 def own_reference_scores(static_render, full_render, reference, static_gt, full_gt, moving_mask, seen=None) -> dict:
