@@ -33,7 +33,9 @@ from benchlib import plot_image_grid, write_csv
 METHODS = ("transientangelo", "neuralangelo", "regnerf", "monosdf", "transientnerf")
 VIEWS = (2, 3, 5)
 PHOTONS = (0, 300, 50, 10)  # 0: clean
-METRICS = {"chamfer": ("Chamfer distance (GT extent 10) ↓", ".3f"), "psnr": ("PSNR of integrated images ↑", ".2f"),
+METRICS = {"chamfer": ("Chamfer distance (GT extent 10) ↓", ".3f"),
+           "chamfer_squared": ("Chamfer distance, the paper's form (squared distances, both directions summed) ↓", ".3f"),
+           "psnr": ("PSNR of integrated images ↑", ".2f"),
            "depth_l1": ("L1 depth (m) ↓", ".3f"), "transient_iou": ("Transient IoU ↑", ".3f"),
            "train_seconds": ("train seconds", ".0f")}
 
@@ -173,7 +175,7 @@ def main(argv=None) -> int:
         for m in args.methods:
             results[(*c, m)] = run_one(root, *c, m, args)
     rows = [{"views": c[0], "photons": c[1], "method": m,
-             **{k: r.get(k) for k in ("chamfer", "psnr", "ssim", "depth_l1", "transient_iou", "train_seconds",
+             **{k: r.get(k) for k in ("chamfer", "chamfer_squared", "psnr", "ssim", "depth_l1", "transient_iou", "train_seconds",
                                       "flops_per_pixel", "mesh_faces")}} for (*c, m), r in results.items()]
     write_csv(rows, root / "bench_transient.csv")
     command = " ".join(a for a in (argv or sys.argv[1:]) if a != "--tabulate-only")

@@ -56,9 +56,11 @@ def surface_outputs(run, rundir, views) -> dict:
     try:
         mesh = run_mesh(run)
     except ValueError as err:  # no crossing of the level: nothing to mesh yet
-        return dict(metrics, chamfer=None, mesh_note=str(err))
+        return dict(metrics, chamfer=None, chamfer_squared=None, mesh_note=str(err))
     mesh.export(rundir.file("mesh.ply"))
     metrics.update(mesh_faces=int(len(mesh.faces)))
     gt = meta.get("mesh")
-    metrics["chamfer"] = chamfer_distance(mesh, gt) if gt is not None and len(mesh.faces) else None
+    scored = gt is not None and len(mesh.faces)
+    metrics["chamfer"] = chamfer_distance(mesh, gt) if scored else None
+    metrics["chamfer_squared"] = chamfer_distance(mesh, gt, squared=True) if scored else None  # the paper's form
     return metrics

@@ -2,7 +2,9 @@
 
 Chamfer distance between point sets ``A`` and ``B``:
 ``0.5 * (mean_a min_b |a - b| + mean_b min_a |a - b|)`` (nearest neighbours by
-a KD-tree). Between meshes, both are sampled area-uniformly after scaling them
+a KD-tree). ``squared=True`` gives the form of Transientangelo's code, whose numbers its paper
+reports: ``mean_a min_b |a - b|^2 + mean_b min_a |a - b|^2``, squared distances summed over the
+two directions. Between meshes, both are sampled area-uniformly after scaling them
 by one factor that makes the reference's largest bounding-box extent equal to
 ``ref_extent`` (Transientangelo's protocol, extent 10).
 """
@@ -39,16 +41,19 @@ def _as_points(points, name: str) -> np.ndarray:
     return p
 
 
-def directional_distances(a, b) -> tuple[float, float]:
-    """Mean distance from each point of ``a`` to its nearest in ``b``, and from ``b`` to ``a``."""
+def directional_distances(a, b, power: int = 1) -> tuple[float, float]:
+    """Mean ``power`` of the distance from each point of ``a`` to its nearest in ``b``, and from ``b`` to ``a``."""
     a, b = _as_points(a, "a"), _as_points(b, "b")
     a_to_b = cKDTree(b).query(a)[0]
     b_to_a = cKDTree(a).query(b)[0]
-    return float(a_to_b.mean()), float(b_to_a.mean())
+    return float(np.mean(a_to_b ** power)), float(np.mean(b_to_a ** power))
 
 
-def chamfer_distance_points(a, b) -> float:
-    """Chamfer distance between (N, 3) and (M, 3) point sets: the mean of the two directional means."""
+def chamfer_distance_points(a, b, squared: bool = False) -> float:
+    """Chamfer distance between (N, 3) and (M, 3) point sets: the mean of the two directional mean
+    distances, or with ``squared`` the sum of the two directional mean squared distances."""
+    if squared:
+        return sum(directional_distances(a, b, power=2))
     a_to_b, b_to_a = directional_distances(a, b)
     return 0.5 * (a_to_b + b_to_a)
 
@@ -66,15 +71,16 @@ def reference_scale(ref_mesh: trimesh.Trimesh, ref_extent: float | None) -> floa
 
 
 def chamfer_distance(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_points: int = 100000,
-                     seed: int = 0, ref_extent: float | None = 10.0) -> float:
+                     seed: int = 0, ref_extent: float | None = 10.0, squared: bool = False) -> float:
     """Chamfer distance between two meshes, in units where the reference's largest extent is ``ref_extent``.
 
     Both meshes are sampled with ``n_points`` points from the same ``seed``
-    (so identical meshes give exactly 0) and scaled by the same factor.
+    (so identical meshes give exactly 0) and scaled by the same factor. ``squared``: the paper's
+    form (see the module docs).
     """
     _check_mesh(pred_mesh, "pred_mesh")
     _check_mesh(ref_mesh, "ref_mesh")
     scale = reference_scale(ref_mesh, ref_extent)
     pred = sample_surface(pred_mesh, n_points, seed) * scale
     ref = sample_surface(ref_mesh, n_points, seed) * scale
-    return chamfer_distance_points(pred, ref)
+    return chamfer_distance_points(pred, ref, squared=squared)

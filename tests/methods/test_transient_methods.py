@@ -116,7 +116,7 @@ def test_cli_trains_with_photons_and_writes_mesh_transients_metrics(scene_dir, t
     assert 0.0 <= m["transient_iou"] <= 1.0 and np.isfinite(m["psnr"])
     assert (out / "renders" / "transients.png").is_file()
     if m["chamfer"] is not None:
-        assert (out / "mesh.ply").is_file() and m["chamfer"] > 0
+        assert (out / "mesh.ply").is_file() and m["chamfer"] > 0 and m["chamfer_squared"] > 0
         assert main(["export-mesh", str(out), "--format", "ply"]) in (0, None)  # the SDF's zero level, culled
         assert json.loads((out / "mesh" / "mesh.json").read_text())["settings"]["kind"] == "sdf"
     else:

@@ -18,6 +18,8 @@ def test_chamfer_points_matches_brute_force():
     assert abs(chamfer_distance_points(a, b) - expected) < 1e-9
     assert chamfer_distance_points(a, a) == 0.0
     assert chamfer_distance_points(a, b) == pytest.approx(chamfer_distance_points(b, a), abs=1e-12)
+    squared = (d.min(axis=1) ** 2).mean() + (d.min(axis=0) ** 2).mean()  # Transientangelo's code's form
+    assert abs(chamfer_distance_points(a, b, squared=True) - squared) < 1e-9
 
 
 def test_chamfer_points_rejects_bad_shapes():
@@ -54,6 +56,7 @@ def test_concentric_spheres_closed_form_and_reference_scaling():
     pred = ref.copy().apply_scale(2.0)
     # scaled so the reference spans 10: radii 5 and 10, every nearest distance is about 5
     assert chamfer_distance(pred, ref, n_points=4000) == pytest.approx(5.0, rel=0.01)
+    assert chamfer_distance(pred, ref, n_points=4000, squared=True) == pytest.approx(2 * 5.0**2, rel=0.02)
     assert chamfer_distance(pred, ref, n_points=4000, ref_extent=None) == pytest.approx(1.0, rel=0.01)
     assert chamfer_distance(pred, ref, n_points=4000, ref_extent=1.0) == pytest.approx(0.5, rel=0.01)
     # the scale follows the reference: swapping roles makes the (radius 2) reference span 10
