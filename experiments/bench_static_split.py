@@ -26,7 +26,8 @@ A second table scores each static render against the field itself instead of the
 at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
 
-Writes ``<out>/static_split.{md,csv}`` and ``<out>/static_split.png``.
+Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
+(the test views where the masked split fails the colour test most, cropped, failing pixels marked).
 
     python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 30 min)
     python experiments/bench_static_split.py --configs hp zam --steps 2000   # HP against ZAM fusion
@@ -132,8 +133,31 @@ def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, refere
     return row
 
 
-def score_run(run: Path, splits) -> tuple[list[dict], dict]:
-    """Rows of scores per static split, and the renders {name: (N, H, W, 3)} of the first 3 test views."""
+def failure_crops(still, full, gt, gt_static, counted, n_views: int = 4, margin: int = 5) -> tuple[list, list]:
+    """Crops of the ``n_views`` test views with the most ``counted`` pixels the colour test fails
+    (:func:`frugal_jax.metrics.split.moving_left`), around those pixels: the exact image, the exact static
+    image, the full render, the static render and the static render with those pixels in magenta; and a
+    label per row."""
+    from frugal_jax.metrics.split import moving_left
+
+    failed = moving_left(still, full, gt_static, gt, counted)
+    rows, labels = [], []
+    for v in np.argsort(-failed.sum((1, 2)), kind="stable")[:n_views]:
+        if not failed[v].any():
+            break
+        ys, xs = np.nonzero(failed[v])
+        box = (slice(max(ys.min() - margin, 0), ys.max() + margin + 1),
+               slice(max(xs.min() - margin, 0), xs.max() + margin + 1))
+        marked = still[v].copy()
+        marked[failed[v]] = (1.0, 0.0, 1.0)
+        rows.append(tuple(img[box] for img in (gt[v], gt_static[v], full[v], still[v], marked)))
+        labels.append(f"test view {v}: {int(failed[v].sum())} px")
+    return rows, labels
+
+
+def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
+    """Rows of scores per static split, the renders {name: (N, H, W, 3)} of the first 3 test views, and
+    the :func:`failure_crops` of the ``masked`` split (empty if it is not among ``splits``)."""
     from frugal_jax.metrics import psnr
     from frugal_jax.metrics.split import opaque_depth
 
@@ -152,15 +176,17 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict]:
 
     full, full_depth = render()
     psnr_full = float(np.mean([psnr(f, g) for f, g in zip(full, gt)]))
-    rows, pictures = [], {"ground truth": gt[:3], "full render": full[:3]}
+    rows, pictures, failures = [], {"ground truth": gt[:3], "full render": full[:3]}, ([], [])
     for split in splits:
         still, still_depth = render(trained.static_field(split))
         scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object,
                            reference)
         rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores})
         pictures[f"static: {split}"] = still[:3]
+        if split == "masked":
+            failures = failure_crops(still, full, gt, gt_static, mask & seen)
     pictures["exact static"] = gt_static[:3]
-    return rows, pictures
+    return rows, pictures, failures
 
 
 def _pct(v) -> str:
@@ -204,18 +230,22 @@ def main(argv=None) -> None:
     tag = "".join(f"-{k}{v}" for k, v in overrides.items())
     root = Path(args.out)
     root.mkdir(parents=True, exist_ok=True)
-    rows, pictures = [], {}
+    rows, pictures, failures = [], {}, ([], [])
     for config in args.configs:
         for steps in args.steps:
             run_one(root, "dynamic", config, steps, {**COMMON, **overrides}, suffix=f"{tag}-{steps}")
-            run_rows, run_pictures = score_run(run_dir(root, "dynamic", config, f"{tag}-{steps}"), STATIC_SPLITS)
+            run_rows, run_pictures, run_failures = score_run(run_dir(root, "dynamic", config, f"{tag}-{steps}"),
+                                                             STATIC_SPLITS)
             rows += run_rows
             if config == args.configs[0]:
-                pictures = run_pictures
+                pictures, failures = run_pictures, run_failures
     write_table(rows, MOVING_LABELS, root)
     names = list(pictures)
     plot_image_grid([tuple(pictures[n][i] for n in names) for i in range(3)], names, root / "static_split.png",
                     panel_size=(2.0, 2.2))  # the first configuration's longest run, first 3 test views
+    if failures[0]:  # where the first configuration's longest run fails the colour test with the masked split
+        plot_image_grid(failures[0], ["exact", "exact static", "full render", "static: masked", "failed (magenta)"],
+                        root / "static_split_failures.png", panel_size=(2.0, 2.2), row_labels=failures[1])
     print((root / "static_split.md").read_text())
 
 

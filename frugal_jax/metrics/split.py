@@ -67,6 +67,15 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
     return out
 
 
+def moving_left(static_render, full_render, static_gt, full_gt, moving_mask) -> np.ndarray:
+    """(..., H, W) bool: the masked pixels that :func:`static_split_scores`' colour test counts as failed,
+    where the full render shows the moving object (it is closer to ``full_gt`` than to ``static_gt``)
+    and the static render is not closer to ``static_gt`` than to ``full_gt``."""
+    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
+    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    return np.asarray(moving_mask, bool) & _closer(f, fg, sg) & ~_closer(s, sg, fg)
+
+
 def opaque_depth(depth, opacity, far: float):
     """Where a ray ends, a miss counting as ``far``: ``depth * opacity + (1 - opacity) * far`` for a
     render's expected termination distance and opacity; exact depths (0 where the ray misses) take

@@ -12,7 +12,7 @@ from frugal_jax.data.synthetic import make_dynamic_rig
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
-from frugal_jax.metrics.split import depth_absent, opaque_depth, own_reference_scores, static_split_scores
+from frugal_jax.metrics.split import depth_absent, moving_left, opaque_depth, own_reference_scores, static_split_scores
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
@@ -166,6 +166,13 @@ def test_split_scores_on_exact_images():
     assert own_wrong["absent_own"] == 0.0 and own_wrong["reference_absent"] == 0.0 and own_wrong["with_reference"] == 1.0
     none_seen = own_reference_scores(still, full, still, still, full, mask, seen=np.zeros_like(mask))
     assert none_seen["absent_own"] == 1.0 and none_seen["reference_absent"] is None
+    assert not moving_left(still, full, still, full, mask).any()
+    np.testing.assert_array_equal(moving_left(full, full, still, full, mask), shown)
+    mixed = np.where(left[..., None], still, full)  # the objects left in on the right half only
+    failed = moving_left(mixed, full, still, full, mask)
+    np.testing.assert_array_equal(failed, shown & ~left)
+    m = static_split_scores(mixed, full, still, full, mask)  # the map is what the colour test counts
+    assert failed.sum() == pytest.approx((1 - m["moving_absent_where_rendered"]) * m["moving_rendered"] * mask.sum())
 
 
 def test_cli_fusion_and_time_refusals(wave_run, tmp_path, capsys):
