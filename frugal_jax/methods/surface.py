@@ -69,6 +69,8 @@ class SurfaceConfig:
     Loss weights: ``w_*``; 0 turns a term off. ``supervision`` is "transient" (HDR transient loss)
     or "image" (L1 on integrated gamma images). ``photons``: mean photons per pixel of the training
     transients (0: clean). ``anneal_steps``: RegNeRF's sample-space annealing (0: off).
+    ``sample_in_bins``: rays are sampled only where their path length 2r falls in the measured bins
+    (:func:`measured_window`) instead of over the scene's whole [near, far].
     """
 
     steps: int = REFERENCE_STEPS
@@ -111,6 +113,7 @@ class SurfaceConfig:
     mcubes_resolution: int = 256
     density_threshold: float = 50.0
     density_bias: float = 0.0  # density field only: initial sigma near exp(density_bias) per metre
+    sample_in_bins: bool = True
     eval_chunk: int = 2048
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -168,6 +171,17 @@ def check_config(cfg: SurfaceConfig) -> None:
     for name in ("batch_rays", "n_samples", "patch_size", "unseen_poses", "steps"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+
+
+def measured_window(near: float, far: float, t0: float, n_bins: int, bin_width: float) -> tuple[float, float]:
+    """The part of the ray interval [near, far] whose path length 2r lies in the measured bins
+    [t0, t0 + n_bins bin_width]. A sample outside it reaches no bin: no transient term sees it, so
+    the field could put surfaces there (in front of the gate, on rays that meet nothing) unopposed."""
+    lo, hi = max(near, 0.5 * t0), min(far, 0.5 * (t0 + n_bins * bin_width))
+    if not hi > lo:
+        raise ValueError(f"the rays' [near, far] = [{near:g}, {far:g}] holds no measured distance: the bins cover "
+                         f"[{0.5 * t0:g}, {0.5 * (t0 + n_bins * bin_width):g}] (t0 / 2 to (t0 + n_bins bin_width) / 2)")
+    return lo, hi
 
 
 def build_field(cfg: SurfaceConfig, aabb, key):
@@ -382,8 +396,11 @@ class SurfaceRun:
         self.scene = dataclasses.replace(scene, images=images.astype(np.float32))
         meta = scene.meta
         sigma = meta.get("sigma_bins") or None
-        self.geo = Geometry(cfg.field, cfg.n_samples, int(meta["n_bins"]), float(meta["bin_width"]),
-                            float(meta.get("t0", 0.0)), sigma, float(scene.near), float(scene.far))
+        n_bins, bin_width, t0 = int(meta["n_bins"]), float(meta["bin_width"]), float(meta.get("t0", 0.0))
+        near, far = float(scene.near), float(scene.far)
+        if cfg.sample_in_bins:
+            near, far = measured_window(near, far, t0, n_bins, bin_width)
+        self.geo = Geometry(cfg.field, cfg.n_samples, n_bins, bin_width, t0, sigma, near, far)
         self.rays = self._training_data(measured, integrated, train, sigma)  # every ray table of a step
         self.objective = build_objective(cfg)
         uses_patches = any(k in self.objective for k in ("weight_variance", "depth_smoothness"))

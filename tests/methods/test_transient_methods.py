@@ -11,6 +11,7 @@ import pytest
 from frugal_jax.cli import main
 from frugal_jax.data import load_scene, make_scene, write_scene
 from frugal_jax.methods import get_method
+from frugal_jax.methods.surface import measured_window
 from frugal_jax.methods.transientangelo import LOW_PHOTON_REFLECTIVITY, SURFACE_METHODS
 
 TINY = {"batch_rays": 64, "n_samples": 32, "n_patches": 1, "unseen_poses": 4, "mcubes_resolution": 24,
@@ -43,6 +44,13 @@ def test_registry_holds_the_five_methods():
         get_method(name)
 
 
+def test_measured_window_is_the_bins_range_of_distances():
+    assert measured_window(2.0, 6.0, 5.0, 128, 0.05) == pytest.approx((2.5, 5.7))  # path 5 to 11.4 m: r = path / 2
+    assert measured_window(2.0, 4.0, 0.0, 100, 0.1) == (2.0, 4.0)  # the bins cover [0, 5]: near and far stay
+    with pytest.raises(ValueError, match=r"\[near, far\] = \[2, 3\] holds no measured distance.*\[4, 4.25\]"):
+        measured_window(2.0, 3.0, 8.0, 10, 0.05)
+
+
 @pytest.mark.parametrize("name", sorted(OBJECTIVES))
 def test_objective_steps_and_render(name, scene):
     config_cls, run_cls = get_method(name)
@@ -58,6 +66,9 @@ def test_objective_steps_and_render(name, scene):
     assert out["transient"].shape == (12, 12, scene.meta["n_bins"], 3)
     assert np.all((out["rgb"] >= 0) & (out["rgb"] <= 1))
     assert run.flops_per_pixel() > 0
+    meta = scene.meta
+    assert (run.geo.near, run.geo.far) == measured_window(scene.near, scene.far, meta["t0"], meta["n_bins"],
+                                                          meta["bin_width"])
 
 
 def test_photon_level_sets_the_reflectivity_weight_and_noisy_targets(scene):
