@@ -175,8 +175,8 @@ def main(argv=None) -> int:
         for m in args.methods:
             results[(*c, m)] = run_one(root, *c, m, args)
     rows = [{"views": c[0], "photons": c[1], "method": m,
-             **{k: r.get(k) for k in ("chamfer", "chamfer_squared", "psnr", "ssim", "depth_l1", "transient_iou", "train_seconds",
-                                      "flops_per_pixel", "mesh_faces")}} for (*c, m), r in results.items()]
+             **{k: r.get(k) for k in ("chamfer", "chamfer_squared", "psnr", "ssim", "depth_l1", "transient_iou",
+                                      "train_seconds", "flops_per_pixel", "mesh_faces")}} for (*c, m), r in results.items()]
     write_csv(rows, root / "bench_transient.csv")
     command = " ".join(a for a in (argv or sys.argv[1:]) if a != "--tabulate-only")
     header = (f"Built-in transient scene, {args.size}x{args.size}, {args.steps} steps per run (preset fast), "

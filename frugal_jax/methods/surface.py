@@ -177,10 +177,11 @@ def measured_window(near: float, far: float, t0: float, n_bins: int, bin_width: 
     """The part of the ray interval [near, far] whose path length 2r lies in the measured bins
     [t0, t0 + n_bins bin_width]. A sample outside it reaches no bin: no transient term sees it, so
     the field could put surfaces there (in front of the gate, on rays that meet nothing) unopposed."""
-    lo, hi = max(near, 0.5 * t0), min(far, 0.5 * (t0 + n_bins * bin_width))
+    first, last = 0.5 * t0, 0.5 * (t0 + n_bins * bin_width)
+    lo, hi = max(near, first), min(far, last)
     if not hi > lo:
         raise ValueError(f"the rays' [near, far] = [{near:g}, {far:g}] holds no measured distance: the bins cover "
-                         f"[{0.5 * t0:g}, {0.5 * (t0 + n_bins * bin_width):g}] (t0 / 2 to (t0 + n_bins bin_width) / 2)")
+                         f"[{first:g}, {last:g}] (t0 / 2 to (t0 + n_bins bin_width) / 2)")
     return lo, hi
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh.extract import extract_mesh
-from ..metrics.geometry import chamfer_distance
+from ..metrics.geometry import chamfer_distances
 from ..metrics.transient import transient_iou
 
 
@@ -61,6 +61,5 @@ def surface_outputs(run, rundir, views) -> dict:
     metrics.update(mesh_faces=int(len(mesh.faces)))
     gt = meta.get("mesh")
     scored = gt is not None and len(mesh.faces)
-    metrics["chamfer"] = chamfer_distance(mesh, gt) if scored else None
-    metrics["chamfer_squared"] = chamfer_distance(mesh, gt, squared=True) if scored else None  # the paper's form
+    metrics["chamfer"], metrics["chamfer_squared"] = chamfer_distances(mesh, gt) if scored else (None, None)
     return metrics

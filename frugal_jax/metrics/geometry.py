@@ -15,7 +15,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-__all__ = ["chamfer_distance", "chamfer_distance_points", "directional_distances", "sample_surface"]
+__all__ = ["chamfer_distance", "chamfer_distance_points", "chamfer_distances", "directional_distances",
+           "sample_surface"]
 
 
 def _check_mesh(mesh, name: str) -> None:
@@ -41,21 +42,27 @@ def _as_points(points, name: str) -> np.ndarray:
     return p
 
 
+def _nearest(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from each point of ``a`` to its nearest in ``b``, and from each of ``b`` to ``a``."""
+    a, b = _as_points(a, "a"), _as_points(b, "b")
+    return cKDTree(b).query(a)[0], cKDTree(a).query(b)[0]
+
+
 def directional_distances(a, b, power: int = 1) -> tuple[float, float]:
     """Mean ``power`` of the distance from each point of ``a`` to its nearest in ``b``, and from ``b`` to ``a``."""
-    a, b = _as_points(a, "a"), _as_points(b, "b")
-    a_to_b = cKDTree(b).query(a)[0]
-    b_to_a = cKDTree(a).query(b)[0]
-    return float(np.mean(a_to_b ** power)), float(np.mean(b_to_a ** power))
+    return tuple(float(np.mean(d ** power)) for d in _nearest(a, b))
+
+
+def _chamfer_forms(a_to_b, b_to_a) -> tuple[float, float]:
+    """(mean of the two directional mean distances, sum of the two directional mean squared distances)."""
+    return (0.5 * (float(a_to_b.mean()) + float(b_to_a.mean())),
+            float(np.mean(a_to_b ** 2)) + float(np.mean(b_to_a ** 2)))
 
 
 def chamfer_distance_points(a, b, squared: bool = False) -> float:
     """Chamfer distance between (N, 3) and (M, 3) point sets: the mean of the two directional mean
     distances, or with ``squared`` the sum of the two directional mean squared distances."""
-    if squared:
-        return sum(directional_distances(a, b, power=2))
-    a_to_b, b_to_a = directional_distances(a, b)
-    return 0.5 * (a_to_b + b_to_a)
+    return _chamfer_forms(*_nearest(a, b))[int(squared)]
 
 
 def reference_scale(ref_mesh: trimesh.Trimesh, ref_extent: float | None) -> float:
@@ -70,6 +77,17 @@ def reference_scale(ref_mesh: trimesh.Trimesh, ref_extent: float | None) -> floa
     return float(ref_extent) / largest
 
 
+def chamfer_distances(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_points: int = 100000,
+                      seed: int = 0, ref_extent: float | None = 10.0) -> tuple[float, float]:
+    """Both forms of :func:`chamfer_distance` (plain, squared) from one sampling of the two meshes."""
+    _check_mesh(pred_mesh, "pred_mesh")
+    _check_mesh(ref_mesh, "ref_mesh")
+    scale = reference_scale(ref_mesh, ref_extent)
+    pred = sample_surface(pred_mesh, n_points, seed) * scale
+    ref = sample_surface(ref_mesh, n_points, seed) * scale
+    return _chamfer_forms(*_nearest(pred, ref))
+
+
 def chamfer_distance(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_points: int = 100000,
                      seed: int = 0, ref_extent: float | None = 10.0, squared: bool = False) -> float:
     """Chamfer distance between two meshes, in units where the reference's largest extent is ``ref_extent``.
@@ -78,9 +96,4 @@ def chamfer_distance(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_po
     (so identical meshes give exactly 0) and scaled by the same factor. ``squared``: the paper's
     form (see the module docs).
     """
-    _check_mesh(pred_mesh, "pred_mesh")
-    _check_mesh(ref_mesh, "ref_mesh")
-    scale = reference_scale(ref_mesh, ref_extent)
-    pred = sample_surface(pred_mesh, n_points, seed) * scale
-    ref = sample_surface(ref_mesh, n_points, seed) * scale
-    return chamfer_distance_points(pred, ref, squared=squared)
+    return chamfer_distances(pred_mesh, ref_mesh, n_points, seed, ref_extent)[int(squared)]
