@@ -13,6 +13,11 @@ depth, transient IoU, train seconds) with methods as rows and (views, photons) a
 (each method's ``mesh.ply`` shaded from a test camera, per condition) and ``transients.png``
 (measured against predicted transients of the brightest test pixels, Fig. S1 style).
 
+Two references per view count, from the scene alone (no training), put the Chamfer distances in
+context: the GT surface the training cameras see, exactly and nothing else; and the GT resampled,
+which is what a perfect reconstruction scores with the same number of points. Every surface run's
+GT-to-mesh distances are also split into the GT seen by a training camera and the GT seen by none.
+
     python experiments/bench_transient.py                         # the full grid (60 runs)
     python experiments/bench_transient.py --views 2 --photons 0 10  # the done-when conditions
     python experiments/bench_transient.py --tabulate-only           # tables of the finished runs, "-" elsewhere
@@ -35,6 +40,8 @@ VIEWS = (2, 3, 5)
 PHOTONS = (0, 300, 50, 10)  # 0: clean
 METRICS = {"chamfer": ("Chamfer distance (GT extent 10) ↓", ".3f"),
            "chamfer_squared": ("Chamfer distance, the paper's form (squared distances, both directions summed) ↓", ".3f"),
+           "completeness_seen": ("GT to mesh, on the GT seen by a training camera ↓", ".3f"),
+           "completeness_unseen": ("GT to mesh, on the GT seen by no training camera ↓", ".3f"),
            "psnr": ("PSNR of integrated images ↑", ".2f"),
            "depth_l1": ("L1 depth (m) ↓", ".3f"), "transient_iou": ("Transient IoU ↑", ".3f"),
            "train_seconds": ("train seconds", ".0f")}
@@ -97,6 +104,49 @@ def metric_tables(results: dict, conditions: list) -> str:
                                 "| condition | Transientangelo / Neuralangelo | Transientangelo / TransientNeRF |",
                                 "|---|---|---|", *ratio]))
     return "\n\n".join(parts) + "\n"
+
+
+def references(views: list, size: int, n_points: int = 100000) -> list:
+    """Per view count, two reconstructions that need no training, scored like the runs (GT scaled to
+    extent 10, ``n_points`` points a side): the GT surface the training cameras see, exactly and
+    nothing else (``n_points`` seen points drawn area-uniformly), and the GT resampled."""
+    from scipy.spatial import cKDTree
+
+    from frugal_jax.data import resolve_data
+    from frugal_jax.methods.surface_outputs import seen_by_training_cameras
+    from frugal_jax.metrics.geometry import chamfer_distance_points, reference_scale, resampling_floor, sample_surface
+
+    rows = []
+    for v in views:
+        scene = resolve_data("transient", views=v, width=size, height=size)
+        gt = scene.meta["mesh"]
+        seen = seen_by_training_cameras(scene, gt)
+        scale = reference_scale(gt, 10.0)
+        ref = sample_surface(gt, n_points, 0)
+        ref_seen = seen(ref)
+        candidates = sample_surface(gt, int(n_points / max(ref_seen.mean(), 0.05) * 1.2), 1)
+        seen_only = candidates[seen(candidates)][:n_points] * scale
+        floor_plain, floor_squared = resampling_floor(gt, n_points)
+        rows.append({"views": v, "seen_fraction": float(ref_seen.mean()),
+                     "seen_only_chamfer": chamfer_distance_points(seen_only, ref * scale),
+                     "seen_only_chamfer_squared": chamfer_distance_points(seen_only, ref * scale, squared=True),
+                     "seen_only_completeness_unseen": float(cKDTree(seen_only).query(ref[~ref_seen] * scale)[0].mean()),
+                     "resampled_chamfer": floor_plain, "resampled_chamfer_squared": floor_squared})
+    return rows
+
+
+def reference_table(rows: list, results: dict, conditions: list) -> str:
+    lines = ["**References from the scene alone** (no training; Chamfer plain / squared form)", "",
+             "| views | GT area seen by a training camera | only the seen GT surface, exactly | its distance on the unseen GT "
+             "| the GT resampled (a perfect reconstruction) | the done-when's target: clean Neuralangelo / 10 |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        na = results.get((r["views"], 0, "neuralangelo"), {}).get("chamfer")
+        target = _fmt(na / 10 if na else None, ".3f")
+        lines.append(f"| {r['views']} | {r['seen_fraction']:.0%} | {r['seen_only_chamfer']:.3f} / "
+                     f"{r['seen_only_chamfer_squared']:.3f} | {r['seen_only_completeness_unseen']:.3f} | "
+                     f"{r['resampled_chamfer']:.3f} / {r['resampled_chamfer_squared']:.4f} | {target} |")
+    return "\n".join(lines) + "\n"
 
 
 def shaded_mesh(mesh_path: Path, K, c2w, height: int, width: int) -> np.ndarray:
@@ -175,14 +225,18 @@ def main(argv=None) -> int:
         for m in args.methods:
             results[(*c, m)] = run_one(root, *c, m, args)
     rows = [{"views": c[0], "photons": c[1], "method": m,
-             **{k: r.get(k) for k in ("chamfer", "chamfer_squared", "psnr", "ssim", "depth_l1", "transient_iou",
+             **{k: r.get(k) for k in ("chamfer", "chamfer_squared", "seen_fraction", "completeness_seen",
+                                      "completeness_unseen", "psnr", "ssim", "depth_l1", "transient_iou",
                                       "train_seconds", "flops_per_pixel", "mesh_faces")}} for (*c, m), r in results.items()]
     write_csv(rows, root / "bench_transient.csv")
     command = " ".join(a for a in (argv or sys.argv[1:]) if a != "--tabulate-only")
     header = (f"Built-in transient scene, {args.size}x{args.size}, {args.steps} steps per run (preset fast), "
               f"command: `python experiments/bench_transient.py {command}`"
               + (" (tabulated from the finished runs; - marks a run not made)" if args.tabulate_only else "") + "\n\n")
-    (root / "bench_transient.md").write_text(header + metric_tables(results, conditions))
+    refs = references(args.views, args.size)
+    write_csv(refs, root / "bench_transient_references.csv")
+    (root / "bench_transient.md").write_text(header + metric_tables(results, conditions) + "\n"
+                                             + reference_table(refs, results, conditions))
     figures(root, results, conditions, args.size)
     print((root / "bench_transient.md").read_text())
     return 0

@@ -17,7 +17,7 @@ import trimesh
 
 from frugal_jax import cameras
 
-__all__ = ["cull_invisible", "face_rings", "keep_faces", "subpixel_points", "visible_faces"]
+__all__ = ["cull_invisible", "face_rings", "keep_faces", "points_seen", "subpixel_points", "visible_faces"]
 
 
 def _check_mesh(mesh) -> None:
@@ -83,6 +83,38 @@ def visible_faces(mesh: trimesh.Trimesh, intrinsics, c2w, height: int, width: in
             hit = intersector.intersects_first(np.ascontiguousarray(origins), dirs)
             visible[hit[hit >= 0]] = True
     return visible
+
+
+def points_seen(mesh: trimesh.Trimesh, points, intrinsics, c2w, height: int, width: int,
+                tolerance: float = 1e-4) -> np.ndarray:
+    """(P,) bool: points on ``mesh`` that some camera sees, unoccluded and inside its image.
+
+    A point is seen by a camera when it projects inside the ``height`` x ``width`` image in front
+    of it and the first hit of the ray from the camera's centre towards it is the point itself, not
+    nearer than its distance minus ``tolerance`` (scene units). Unlike :func:`visible_faces` this
+    does not depend on the size of the faces or on a ray count.
+    """
+    _check_mesh(mesh)
+    K, poses = _as_cameras(intrinsics, c2w)
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (P, 3), got {points.shape}")
+    seen = np.zeros(len(points), dtype=bool)
+    for k, pose in zip(K, poses):
+        uv, z = cameras.project(points, k, pose)
+        inside = (z > 0) & np.all(uv >= 0, axis=-1) & (uv[:, 0] < width) & (uv[:, 1] < height)
+        idx = np.nonzero(inside & ~seen)[0]
+        if not len(idx):
+            continue
+        offset = points[idx] - pose[:3, 3]
+        distance = np.linalg.norm(offset, axis=-1)
+        origins = np.broadcast_to(pose[:3, 3], offset.shape)
+        locations, ray, _ = mesh.ray.intersects_location(np.ascontiguousarray(origins), offset / distance[:, None],
+                                                         multiple_hits=False)
+        first = np.full(len(idx), np.inf)
+        first[ray] = np.linalg.norm(locations - origins[ray], axis=-1)
+        seen[idx] = first >= distance - tolerance
+    return seen
 
 
 def face_rings(mesh: trimesh.Trimesh, selected, rings: int) -> np.ndarray:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh.extract import extract_mesh
-from ..metrics.geometry import chamfer_distances
+from ..mesh.visibility import points_seen
+from ..metrics.geometry import chamfer_scores
 from ..metrics.transient import transient_iou
 
 
@@ -43,6 +44,14 @@ def run_mesh(run):
                         kind="sdf" if cfg.field == "sdf" else "density")
 
 
+def seen_by_training_cameras(scene, mesh):
+    """Function of (P, 3) points on ``mesh`` (the GT) to (P,) bool: seen by a training camera,
+    unoccluded and inside its image (:func:`..mesh.visibility.points_seen`)."""
+    ids = np.asarray(scene.train_ids)
+    height, width = scene.images.shape[1:3]
+    return lambda points: points_seen(mesh, points, scene.intrinsics[ids], scene.c2w[ids], height, width)
+
+
 def surface_outputs(run, rundir, views) -> dict:
     """Score the test transients, write ``mesh.ply`` and ``renders/transients.png``; metrics to add."""
     meta = run.scene.meta
@@ -61,5 +70,7 @@ def surface_outputs(run, rundir, views) -> dict:
     metrics.update(mesh_faces=int(len(mesh.faces)))
     gt = meta.get("mesh")
     scored = gt is not None and len(mesh.faces)
-    metrics["chamfer"], metrics["chamfer_squared"] = chamfer_distances(mesh, gt) if scored else (None, None)
-    return metrics
+    if not scored:
+        return dict(metrics, chamfer=None, chamfer_squared=None)
+    # split by what the training cameras see: where they see nothing the score measures a guess
+    return dict(metrics, **chamfer_scores(mesh, gt, seen_by_training_cameras(run.scene, gt)))

@@ -7,6 +7,13 @@ reports: ``mean_a min_b |a - b|^2 + mean_b min_a |a - b|^2``, squared distances 
 two directions. Between meshes, both are sampled area-uniformly after scaling them
 by one factor that makes the reference's largest bounding-box extent equal to
 ``ref_extent`` (Transientangelo's protocol, extent 10).
+
+Two references put a score in context. :func:`resampling_floor` is the score of a perfect
+reconstruction: two independent samplings of the same surface are not at distance 0 (for
+``n`` points on area ``A`` the mean nearest distance is about ``0.5 sqrt(A / n)``).
+:func:`chamfer_scores` also splits the reference-to-prediction direction by whether a
+reference point is seen by a training camera: from a few views most of a surface
+may be seen by none, and there the score measures a guess.
 """
 
 from __future__ import annotations
@@ -15,8 +22,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-__all__ = ["chamfer_distance", "chamfer_distance_points", "chamfer_distances", "directional_distances",
-           "sample_surface"]
+__all__ = ["chamfer_distance", "chamfer_distance_points", "chamfer_distances", "chamfer_scores",
+           "directional_distances", "resampling_floor", "sample_surface"]
 
 
 def _check_mesh(mesh, name: str) -> None:
@@ -80,12 +87,8 @@ def reference_scale(ref_mesh: trimesh.Trimesh, ref_extent: float | None) -> floa
 def chamfer_distances(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_points: int = 100000,
                       seed: int = 0, ref_extent: float | None = 10.0) -> tuple[float, float]:
     """Both forms of :func:`chamfer_distance` (plain, squared) from one sampling of the two meshes."""
-    _check_mesh(pred_mesh, "pred_mesh")
-    _check_mesh(ref_mesh, "ref_mesh")
-    scale = reference_scale(ref_mesh, ref_extent)
-    pred = sample_surface(pred_mesh, n_points, seed) * scale
-    ref = sample_surface(ref_mesh, n_points, seed) * scale
-    return _chamfer_forms(*_nearest(pred, ref))
+    scores = chamfer_scores(pred_mesh, ref_mesh, None, n_points, seed, ref_extent)
+    return scores["chamfer"], scores["chamfer_squared"]
 
 
 def chamfer_distance(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_points: int = 100000,
@@ -97,3 +100,49 @@ def chamfer_distance(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, n_po
     form (see the module docs).
     """
     return chamfer_distances(pred_mesh, ref_mesh, n_points, seed, ref_extent)[int(squared)]
+
+
+def resampling_floor(ref_mesh: trimesh.Trimesh, n_points: int = 100000, ref_extent: float | None = 10.0,
+                     seeds: tuple[int, int] = (0, 1)) -> tuple[float, float]:
+    """Both forms of the Chamfer distance (plain, squared) between two independent samplings of
+    ``ref_mesh``: what a reconstruction equal to the reference scores with ``n_points`` points."""
+    scale = reference_scale(ref_mesh, ref_extent)
+    a, b = (sample_surface(ref_mesh, n_points, seed) * scale for seed in seeds)
+    return _chamfer_forms(*_nearest(a, b))
+
+
+def chamfer_scores(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, seen=None, n_points: int = 100000,
+                   seed: int = 0, ref_extent: float | None = 10.0) -> dict:
+    """Both forms of :func:`chamfer_distance` and, given ``seen``, the reference-to-prediction
+    direction split by visibility, all from one sampling of the two meshes.
+
+    Args:
+        pred_mesh, ref_mesh: the meshes, sampled and scaled as by :func:`chamfer_distances`.
+        seen: None, or a function of (P, 3) points on ``ref_mesh`` (its own coordinates) to (P,) bool,
+            e.g. :func:`frugal_jax.mesh.visibility.points_seen` with the training cameras.
+
+    Returns:
+        dict with ``chamfer`` and ``chamfer_squared``; with ``seen`` also ``seen_fraction`` (share of
+        the reference's points that are seen, an area share), ``completeness_seen`` and
+        ``completeness_unseen`` (mean distance from the reference's seen / unseen points to the
+        prediction's; None where there are no such points).
+    """
+    _check_mesh(pred_mesh, "pred_mesh")
+    _check_mesh(ref_mesh, "ref_mesh")
+    scale = reference_scale(ref_mesh, ref_extent)
+    pred = sample_surface(pred_mesh, n_points, seed) * scale
+    ref = sample_surface(ref_mesh, n_points, seed)
+    pred_to_ref, ref_to_pred = _nearest(pred, ref * scale)
+    plain, squared = _chamfer_forms(pred_to_ref, ref_to_pred)
+    out = {"chamfer": plain, "chamfer_squared": squared}
+    if seen is None:
+        return out
+    is_seen = np.asarray(seen(ref), dtype=bool)
+    if is_seen.shape != (len(ref),):
+        raise ValueError(f"seen must return one bool per point ({len(ref)}), got shape {is_seen.shape}")
+
+    def mean(mask):
+        return float(ref_to_pred[mask].mean()) if mask.any() else None
+
+    return dict(out, seen_fraction=float(is_seen.mean()), completeness_seen=mean(is_seen),
+                completeness_unseen=mean(~is_seen))

@@ -10,6 +10,8 @@ from scipy.sparse import csgraph
 
 from frugal_jax import cameras
 from frugal_jax.mesh import cull_invisible, face_rings, visible_faces
+from frugal_jax.mesh.visibility import points_seen
+from frugal_jax.metrics.geometry import sample_surface
 
 
 def subdivided_cube(times: int) -> trimesh.Trimesh:
@@ -84,6 +86,31 @@ def test_narrow_camera_sees_the_faces_its_rays_reach(supersample):
     visible = visible_faces(mesh, K[None], c2w[None], 40, 40, supersample=s)
     assert 0 < expected.sum() < 128
     np.testing.assert_array_equal(visible, expected)
+
+
+def test_points_seen_of_a_sphere_and_an_occluded_one():
+    """A camera at distance D on +x sees the points of the unit sphere with x > 1 / D (their
+    normal faces it); a sphere of radius 0.5 at x = -3 lies in the unit sphere's shadow."""
+    sphere = trimesh.creation.icosphere(subdivisions=6)
+    hidden = trimesh.creation.icosphere(subdivisions=3, radius=0.5).apply_translation([-3.0, 0.0, 0.0])
+    scene = trimesh.util.concatenate([sphere, hidden])
+    D = 4.0
+    c2w = cameras.look_at([D, 0.0, 0.0], [0.0, 0.0, 0.0])
+    K = cameras.intrinsics(50.0, 50.0, 32.0, 32.0)  # the unit sphere spans pixels 19..45
+    points = sample_surface(sphere, 20000, seed=0)
+    seen = points_seen(scene, points, K, c2w[None], 64, 64)
+    clear = np.abs(points[:, 0] - 1 / D) > 0.01  # the faceting moves the rim by under 1e-3
+    np.testing.assert_array_equal(seen[clear], (points[:, 0] > 1 / D)[clear])
+    assert not points_seen(scene, sample_surface(hidden, 2000, seed=1), K, c2w[None], 64, 64).any()
+    # a narrow image: only the points projecting inside it (|y|, |z| < 0.6 (D - x) / 5) are seen
+    narrow = cameras.intrinsics(50.0, 50.0, 6.0, 6.0)
+    uv, _ = cameras.project(points, narrow, c2w)
+    inside = np.all((uv >= 0) & (uv < 12), axis=-1)
+    margin = np.min(np.abs(np.concatenate([uv, 12 - uv], axis=-1)), axis=-1) > 1e-6
+    np.testing.assert_array_equal(points_seen(scene, points, narrow, c2w[None], 12, 12)[clear & margin],
+                                  ((points[:, 0] > 1 / D) & inside)[clear & margin])
+    with pytest.raises(ValueError, match=r"\(P, 3\)"):
+        points_seen(scene, points[:, :2], K, c2w[None], 64, 64)
 
 
 def test_rings_grow_by_one_hop_per_step():

@@ -128,6 +128,7 @@ def test_cli_trains_with_photons_and_writes_mesh_transients_metrics(scene_dir, t
     assert (out / "renders" / "transients.png").is_file()
     if m["chamfer"] is not None:
         assert (out / "mesh.ply").is_file() and m["chamfer"] > 0 and m["chamfer_squared"] > 0
+        assert 0 < m["seen_fraction"] < 1 and m["completeness_seen"] > 0 and m["completeness_unseen"] > 0
         assert main(["export-mesh", str(out), "--format", "ply"]) in (0, None)  # the SDF's zero level, culled
         assert json.loads((out / "mesh" / "mesh.json").read_text())["settings"]["kind"] == "sdf"
     else:

@@ -7,7 +7,12 @@ import pytest
 import trimesh
 from scipy.spatial.distance import cdist
 
-from frugal_jax.metrics.geometry import chamfer_distance, chamfer_distance_points, sample_surface
+from scipy.integrate import quad
+
+from frugal_jax.mesh.visibility import keep_faces
+from frugal_jax.metrics.geometry import (chamfer_distance, chamfer_distance_points, chamfer_distances,
+                                         chamfer_scores, directional_distances, resampling_floor,
+                                         sample_surface)
 
 
 def test_chamfer_points_matches_brute_force():
@@ -73,3 +78,40 @@ def test_chamfer_distance_bad_input():
         chamfer_distance(mesh, mesh, n_points=10, ref_extent=0.0)
     with pytest.raises(TypeError, match="pred_mesh"):
         chamfer_distance(np.zeros((3, 3)), mesh)
+
+
+def test_resampling_floor_matches_the_poisson_nearest_neighbour_law():
+    # independent uniform points of density lam on a surface: mean nearest distance 1 / (2 sqrt(lam)),
+    # mean squared nearest distance 1 / (pi lam); radius 5 at extent 10
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    lam = 20000 / sphere.apply_scale(5.0).area
+    plain, squared = resampling_floor(sphere, n_points=20000)
+    assert plain == pytest.approx(0.5 / np.sqrt(lam), rel=0.05)
+    assert squared == pytest.approx(2 / (np.pi * lam), rel=0.08)
+    assert resampling_floor(sphere, n_points=20000, seeds=(3, 3)) == (0.0, 0.0)
+
+
+def test_chamfer_scores_split_a_hemisphere_by_visibility():
+    """Reference: a sphere of radius R; seen: its upper half; prediction: exactly the seen half.
+    A point of the lower half at polar angle theta is nearest to the equator at its azimuth,
+    at chord 2 R sin((theta - pi / 2) / 2)."""
+    sphere = trimesh.creation.icosphere(subdivisions=5)  # R = 1
+    upper = keep_faces(sphere, sphere.triangles_center[:, 2] > 0)
+    split = chamfer_scores(upper, sphere, lambda p: p[:, 2] > 0, n_points=40000, ref_extent=None)
+    expected_unseen = quad(lambda t: 2 * np.sin((t - np.pi / 2) / 2) * np.sin(t), np.pi / 2, np.pi)[0]
+    assert split["seen_fraction"] == pytest.approx(0.5, abs=0.01)
+    assert split["completeness_unseen"] == pytest.approx(expected_unseen, rel=0.02)
+    # on the seen half only the resampling noise remains (at most that of independent points,
+    # density 2 lam on the half; the two samplings share their seed)
+    lam = 40000 / sphere.area
+    assert split["completeness_seen"] < 1.1 * 0.5 / np.sqrt(2 * lam)
+    # the two parts average to the reference-to-prediction direction over the same points
+    ref_to_pred = directional_distances(sample_surface(upper, 40000), sample_surface(sphere, 40000))[1]
+    parts = split["seen_fraction"] * split["completeness_seen"] + (1 - split["seen_fraction"]) * split[
+        "completeness_unseen"]
+    assert parts == pytest.approx(ref_to_pred, rel=1e-12)
+    assert (split["chamfer"], split["chamfer_squared"]) == chamfer_distances(upper, sphere, 40000, ref_extent=None)
+    every = chamfer_scores(sphere, sphere, lambda p: np.ones(len(p), bool), n_points=1000)
+    assert every["seen_fraction"] == 1.0 and every["completeness_unseen"] is None
+    with pytest.raises(ValueError, match="one bool per point"):
+        chamfer_scores(upper, sphere, lambda p: p[:-1, 2] > 0)
