@@ -14,7 +14,7 @@ against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
   closer to the exact image than to the exact static image): only there can a split remove it;
 * absent (colour): the share of those pixels where the static render is closer to the exact static
   image, counted only where what lies behind the object, static surface or background, was seen in
-  some training frame (:func:`seen_in_training`: the slab under the spinning box is hidden in every
+  some training frame (:func:`frames_seeing`: the slab under the spinning box is hidden in every
   frame, so no split can know its colour); overall and for each moving object (the flying sphere translates, the
   spinning box turns in place, the pulsing sphere changes size and colour in place);
 * absent (depth), on every moving-object pixel: where the rays end
@@ -25,6 +25,10 @@ A second table scores each static render against the field itself instead of the
 (:func:`object_free_reference`, :func:`frugal_jax.metrics.split.own_reference_scores`): the full render
 at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
+
+A third table splits the masked split's colour test by how many training frames saw what lies
+behind the object (:func:`frames_seeing`): where that is one or two frames, the field has little to
+reconstruct it from.
 
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
 (the test views where the masked split fails the colour test most, cropped, failing pixels marked).
@@ -56,32 +60,50 @@ def object_masks(exact, ids) -> dict:
             for label in exact.meta["moving_labels"]}
 
 
-def seen_in_training(exact, ids, train_ids, mask) -> np.ndarray:
-    """(N, H, W) bool: for the ``mask`` pixels of views ``ids``, whether the static surface their
-    centre ray meets without the moving objects (exact static depth) is in the image and first hit
-    in at least one training frame, at that frame's time; True where that ray misses (the background
-    colour is given), False off the mask."""
+def frames_seeing(exact, ids, train_ids, mask) -> np.ndarray:
+    """(N, H, W) int: for the ``mask`` pixels of views ``ids``, in how many training frames the static
+    surface their centre ray meets without the moving objects (exact static depth) is in the image and
+    first hit, at that frame's time; ``len(train_ids)`` where that ray misses (the background colour
+    is given), 0 off the mask."""
     from frugal_jax import cameras
     from frugal_jax.data.synthetic.render import trace
 
     h, w = exact.height, exact.width
     specs = {int(j): exact.meta["spec_at"](float(exact.times[j])) for j in train_ids}
-    out = np.zeros((len(ids), h, w), bool)
+    out = np.zeros((len(ids), h, w), int)
     for n, v in enumerate(ids):
         o, d = cameras.pixel_rays(exact.intrinsics[v], exact.c2w[v], cameras.pixel_centers(h, w))
         depth = exact.meta["static_depth"][v].astype(np.float64)
         pick = mask[n] & (depth > 0)
         p = o[pick] + d[pick] * depth[pick][:, None]
-        seen = np.zeros(len(p), bool)
+        count = np.zeros(len(p), int)
         for j, spec in specs.items():
             uv, z = cameras.project(p, exact.intrinsics[j], exact.c2w[j])
             framed = (z > 0) & np.all((uv >= 0) & (uv < [w, h]), axis=-1)
             eye = exact.c2w[j][:3, 3]
             dist = np.linalg.norm(p - eye, axis=-1)
             first = trace(spec, np.broadcast_to(eye, p.shape), (p - eye) / dist[:, None]).t
-            seen |= framed & (first >= dist - 1e-3)  # 1 mm: depths are stored as float32
-        out[n][pick] = seen
-        out[n][mask[n] & ~(depth > 0)] = True
+            count += framed & (first >= dist - 1e-3)  # 1 mm: depths are stored as float32
+        out[n][pick] = count
+        out[n][mask[n] & ~(depth > 0)] = len(specs)
+    return out
+
+
+FRAME_BINS = ((1, 3), (4, 7), (8, 15), (16, 31), (32, None))  # training frames that saw what lies behind
+
+
+def absent_by_frames(still, full, gt_static, gt, mask, frames) -> dict:
+    """The colour test's absent share (among pixels where the full render shows the object) and the
+    pixel count, for the ``mask`` pixels grouped by :data:`FRAME_BINS` of ``frames``."""
+    from frugal_jax.metrics.split import static_split_scores
+
+    out = {}
+    for lo, hi in FRAME_BINS:
+        group = mask & (frames >= lo) & (frames <= (hi if hi is not None else frames.max()))
+        key = f"{lo}" if hi == lo else (f"{lo}+" if hi is None else f"{lo}-{hi}")
+        s = static_split_scores(still, full, gt_static, gt, group)
+        out[f"absent_frames_{key}"] = s["moving_absent_where_rendered"]
+        out[f"pixels_frames_{key}"] = int(group.sum())
     return out
 
 
@@ -111,7 +133,7 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
 
 def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:
     """Colour and depth scores of one static render against the full one (see the module docs):
-    ``seen`` from :func:`seen_in_training`, ``depths`` = (static render, full render, exact static,
+    ``seen``: :func:`frames_seeing` > 0, ``depths`` = (static render, full render, exact static,
     exact) opaque depths, ``reference`` from :func:`object_free_reference`."""
     from frugal_jax.metrics.split import depth_absent, own_reference_scores, static_split_scores
 
@@ -166,7 +188,8 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
     gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
     gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
     per_object = object_masks(exact, ids)
-    seen = seen_in_training(exact, ids, trained.scene.train_ids, mask)
+    frames = frames_seeing(exact, ids, trained.scene.train_ids, mask)
+    seen = frames > 0
     reference = object_free_reference(trained, exact, ids)
 
     def render(field=None):
@@ -181,7 +204,10 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
         still, still_depth = render(trained.static_field(split))
         scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object,
                            reference)
-        rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores})
+        by_frames = {f"{label}_{k}": v for label, m in (("all", mask), *per_object.items())
+                     for k, v in absent_by_frames(still, full, gt_static, gt, m, frames).items()}
+        rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores,
+                     **by_frames})
         pictures[f"static: {split}"] = still[:3]
         if split == "masked":
             failures = failure_crops(still, full, gt, gt_static, mask & seen)
@@ -211,6 +237,16 @@ def write_table(rows: list[dict], labels, out: Path) -> None:
         own = [f"{_pct(r[f'absent_own{k}'])} ({_pct(r[f'reference_absent{k}'])}, {_pct(r[f'with_reference{k}'])})"
                for k in ["", *(f"_{label}" for label in labels)]]
         lines.append(f"| {r['run']} | {r['split']} | " + " | ".join(own) + " |")
+    keys = [f"{lo}" if hi == lo else (f"{lo}+" if hi is None else f"{lo}-{hi}") for lo, hi in FRAME_BINS]
+    lines += ["", "Absent % (colour) by the number of training frames that saw what lies behind the object "
+              "(pixels in the group), masked split", "",
+              "| run | object | " + " | ".join(f"{k} frames" for k in keys) + " |", "|" + "---|" * (2 + len(keys))]
+    for r in rows:
+        if r["split"] != "masked":
+            continue
+        for label in ("all", *labels):
+            cells = [f"{_pct(r[f'{label}_absent_frames_{k}'])} ({r[f'{label}_pixels_frames_{k}']})" for k in keys]
+            lines.append(f"| {r['run']} | {label} | " + " | ".join(cells) + " |")
     (out / "static_split.md").write_text("\n".join(lines) + "\n")
 
 
