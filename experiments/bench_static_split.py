@@ -27,7 +27,7 @@ at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
 
 A third table splits the masked split's colour test by how many training frames saw what lies
-behind the object (:func:`frames_seeing`): where that is one or two frames, the field has little to
+behind the object (:func:`frames_seeing`): where that is a few frames, the field has little to
 reconstruct it from.
 
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
@@ -92,6 +92,10 @@ def frames_seeing(exact, ids, train_ids, mask) -> np.ndarray:
 FRAME_BINS = ((1, 3), (4, 7), (8, 15), (16, 31), (32, None))  # training frames that saw what lies behind
 
 
+def _bin_key(lo: int, hi: int | None) -> str:
+    return f"{lo}" if hi == lo else (f"{lo}+" if hi is None else f"{lo}-{hi}")
+
+
 def absent_by_frames(still, full, gt_static, gt, mask, frames) -> dict:
     """The colour test's absent share (among pixels where the full render shows the object) and the
     pixel count, for the ``mask`` pixels grouped by :data:`FRAME_BINS` of ``frames``."""
@@ -100,7 +104,7 @@ def absent_by_frames(still, full, gt_static, gt, mask, frames) -> dict:
     out = {}
     for lo, hi in FRAME_BINS:
         group = mask & (frames >= lo) & (frames <= (hi if hi is not None else frames.max()))
-        key = f"{lo}" if hi == lo else (f"{lo}+" if hi is None else f"{lo}-{hi}")
+        key = _bin_key(lo, hi)
         s = static_split_scores(still, full, gt_static, gt, group)
         out[f"absent_frames_{key}"] = s["moving_absent_where_rendered"]
         out[f"pixels_frames_{key}"] = int(group.sum())
@@ -237,7 +241,7 @@ def write_table(rows: list[dict], labels, out: Path) -> None:
         own = [f"{_pct(r[f'absent_own{k}'])} ({_pct(r[f'reference_absent{k}'])}, {_pct(r[f'with_reference{k}'])})"
                for k in ["", *(f"_{label}" for label in labels)]]
         lines.append(f"| {r['run']} | {r['split']} | " + " | ".join(own) + " |")
-    keys = [f"{lo}" if hi == lo else (f"{lo}+" if hi is None else f"{lo}-{hi}") for lo, hi in FRAME_BINS]
+    keys = [_bin_key(lo, hi) for lo, hi in FRAME_BINS]
     lines += ["", "Absent % (colour) by the number of training frames that saw what lies behind the object "
               "(pixels in the group), masked split", "",
               "| run | object | " + " | ".join(f"{k} frames" for k in keys) + " |", "|" + "---|" * (2 + len(keys))]
