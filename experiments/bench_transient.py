@@ -110,11 +110,9 @@ def references(views: list, size: int, n_points: int = 100000) -> list:
     """Per view count, two reconstructions that need no training, scored like the runs (GT scaled to
     extent 10, ``n_points`` points a side): the GT surface the training cameras see, exactly and
     nothing else (``n_points`` seen points drawn area-uniformly), and the GT resampled."""
-    from scipy.spatial import cKDTree
-
     from frugal_jax.data import resolve_data
     from frugal_jax.methods.surface_outputs import seen_by_training_cameras
-    from frugal_jax.metrics.geometry import chamfer_distance_points, reference_scale, resampling_floor, sample_surface
+    from frugal_jax.metrics.geometry import chamfer_scores_points, reference_scale, resampling_floor, sample_surface
 
     rows = []
     for v in views:
@@ -126,11 +124,11 @@ def references(views: list, size: int, n_points: int = 100000) -> list:
         ref_seen = seen(ref)
         candidates = sample_surface(gt, int(n_points / max(ref_seen.mean(), 0.05) * 1.2), 1)
         seen_only = candidates[seen(candidates)][:n_points] * scale
+        oracle = chamfer_scores_points(seen_only, ref * scale, ref_seen)
         floor_plain, floor_squared = resampling_floor(gt, n_points)
-        rows.append({"views": v, "seen_fraction": float(ref_seen.mean()),
-                     "seen_only_chamfer": chamfer_distance_points(seen_only, ref * scale),
-                     "seen_only_chamfer_squared": chamfer_distance_points(seen_only, ref * scale, squared=True),
-                     "seen_only_completeness_unseen": float(cKDTree(seen_only).query(ref[~ref_seen] * scale)[0].mean()),
+        rows.append({"views": v, "seen_fraction": oracle["seen_fraction"], "seen_only_chamfer": oracle["chamfer"],
+                     "seen_only_chamfer_squared": oracle["chamfer_squared"],
+                     "seen_only_completeness_unseen": oracle["completeness_unseen"],
                      "resampled_chamfer": floor_plain, "resampled_chamfer_squared": floor_squared})
     return rows
 

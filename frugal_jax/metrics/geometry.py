@@ -23,7 +23,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 __all__ = ["chamfer_distance", "chamfer_distance_points", "chamfer_distances", "chamfer_scores",
-           "directional_distances", "resampling_floor", "sample_surface"]
+           "chamfer_scores_points", "directional_distances", "resampling_floor", "sample_surface"]
 
 
 def _check_mesh(mesh, name: str) -> None:
@@ -111,6 +111,25 @@ def resampling_floor(ref_mesh: trimesh.Trimesh, n_points: int = 100000, ref_exte
     return _chamfer_forms(*_nearest(a, b))
 
 
+def chamfer_scores_points(pred, ref, ref_seen=None) -> dict:
+    """:func:`chamfer_scores` of (N, 3) and (M, 3) point sets, from one pair of KD-tree queries;
+    ``ref_seen``: None or (M,) bool, which points of ``ref`` are seen."""
+    pred_to_ref, ref_to_pred = _nearest(pred, ref)
+    plain, squared = _chamfer_forms(pred_to_ref, ref_to_pred)
+    out = {"chamfer": plain, "chamfer_squared": squared}
+    if ref_seen is None:
+        return out
+    is_seen = np.asarray(ref_seen, dtype=bool)
+    if is_seen.shape != (len(ref_to_pred),):
+        raise ValueError(f"seen must give one bool per point ({len(ref_to_pred)}), got shape {is_seen.shape}")
+
+    def mean(mask):
+        return float(ref_to_pred[mask].mean()) if mask.any() else None
+
+    return dict(out, seen_fraction=float(is_seen.mean()), completeness_seen=mean(is_seen),
+                completeness_unseen=mean(~is_seen))
+
+
 def chamfer_scores(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, seen=None, n_points: int = 100000,
                    seed: int = 0, ref_extent: float | None = 10.0) -> dict:
     """Both forms of :func:`chamfer_distance` and, given ``seen``, the reference-to-prediction
@@ -132,17 +151,4 @@ def chamfer_scores(pred_mesh: trimesh.Trimesh, ref_mesh: trimesh.Trimesh, seen=N
     scale = reference_scale(ref_mesh, ref_extent)
     pred = sample_surface(pred_mesh, n_points, seed) * scale
     ref = sample_surface(ref_mesh, n_points, seed)
-    pred_to_ref, ref_to_pred = _nearest(pred, ref * scale)
-    plain, squared = _chamfer_forms(pred_to_ref, ref_to_pred)
-    out = {"chamfer": plain, "chamfer_squared": squared}
-    if seen is None:
-        return out
-    is_seen = np.asarray(seen(ref), dtype=bool)
-    if is_seen.shape != (len(ref),):
-        raise ValueError(f"seen must return one bool per point ({len(ref)}), got shape {is_seen.shape}")
-
-    def mean(mask):
-        return float(ref_to_pred[mask].mean()) if mask.any() else None
-
-    return dict(out, seen_fraction=float(is_seen.mean()), completeness_seen=mean(is_seen),
-                completeness_unseen=mean(~is_seen))
+    return chamfer_scores_points(pred, ref * scale, None if seen is None else seen(ref))

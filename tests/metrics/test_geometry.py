@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial.distance import cdist
-
 from scipy.integrate import quad
+from scipy.spatial.distance import cdist
 
 from frugal_jax.mesh.visibility import keep_faces
 from frugal_jax.metrics.geometry import (chamfer_distance, chamfer_distance_points, chamfer_distances,
