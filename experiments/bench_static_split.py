@@ -6,10 +6,13 @@ Then for each run and each static split (:data:`frugal_jax.methods.waveplanes.ST
 ``identity``, the paper's zeroed space-time coefficients; the temporal ``median`` / ``mean`` of
 each space-time plane; ``masked``, the median planes without the voxels whose alpha changes
 over time and with the full field around them at the time that content is away,
-:mod:`frugal_jax.fields.moving`), scores the static render of the 20 test views
+:mod:`frugal_jax.fields.moving`; ``refit``, the median planes without those voxels with their space
+planes and decoder trained again on the training rays the moving content leaves alone,
+:mod:`frugal_jax.methods.static_refit`), scores the static render of the 20 test views
 against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 
-* still PSNR: static render against the full render on pixels that show no moving object;
+* still PSNR: static render against the full render on pixels that show no moving object, and
+  against the exact image there (with the full render's own PSNR there for comparison);
 * rendered: the share of moving-object pixels where the full render shows the object (it is
   closer to the exact image than to the exact static image): only there can a split remove it;
 * absent (colour): the share of those pixels where the static render is closer to the exact static
@@ -26,14 +29,14 @@ A second table scores each static render against the field itself instead of the
 at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
 
-A third table splits the masked split's colour test by how many training frames saw what lies
+A third table splits the masked and refit splits' colour test by how many training frames saw what lies
 behind the object (:func:`frames_seeing`): where that is a few frames, the field has little to
 reconstruct it from.
 
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
-(the test views where the masked split fails the colour test most, cropped, failing pixels marked).
+(the test views where the refit split fails the colour test most, cropped, failing pixels marked).
 
-    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 30 min)
+    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 55 min)
     python experiments/bench_static_split.py --configs hp zam --steps 2000   # HP against ZAM fusion
 """
 
@@ -48,6 +51,8 @@ from bench_dynamic import CONFIGS, open_with_exact_scene, run_dir, run_one
 from benchlib import plot_image_grid, write_csv
 
 COMMON = {"batch_rays": 1024, "ndc_samples": 64}
+SPLITS_BY_FRAMES = ("masked", "refit")  # the splits whose colour test the third table splits by frame count
+FAILURES_OF = "refit"  # the split whose failing pixels static_split_failures.png shows
 
 
 def object_masks(exact, ids) -> dict:
@@ -139,13 +144,14 @@ def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, refere
     """Colour and depth scores of one static render against the full one (see the module docs):
     ``seen``: :func:`frames_seeing` > 0, ``depths`` = (static render, full render, exact static,
     exact) opaque depths, ``reference`` from :func:`object_free_reference`."""
-    from frugal_jax.metrics.split import depth_absent, own_reference_scores, static_split_scores
+    from frugal_jax.metrics.split import depth_absent, own_reference_scores, pooled_masked_psnr, static_split_scores
 
     s = static_split_scores(still, full, gt_static, gt, mask)
     still_psnr = s["still_psnr"]
     s = static_split_scores(still, full, gt_static, gt, mask & seen)
     d = depth_absent(*depths, mask)
-    row = {"still_psnr": still_psnr, "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
+    row = {"still_psnr": still_psnr, "still_psnr_exact": pooled_masked_psnr(still, gt, ~mask),
+           "full_still_psnr_exact": pooled_masked_psnr(full, gt, ~mask), "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
            "absent": s["moving_absent_where_rendered"], "depth_rendered": d["depth_rendered"],
            "depth_absent": d["depth_absent_where_rendered"],
            **own_reference_scores(still, full, reference, gt_static, gt, mask, seen)}
@@ -183,7 +189,7 @@ def failure_crops(still, full, gt, gt_static, counted, n_views: int = 4, margin:
 
 def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
     """Rows of scores per static split, the renders {name: (N, H, W, 3)} of the first 3 test views, and
-    the :func:`failure_crops` of the ``masked`` split (empty if it is not among ``splits``)."""
+    the :func:`failure_crops` of the :data:`FAILURES_OF` split (empty if it is not among ``splits``)."""
     from frugal_jax.metrics import psnr
     from frugal_jax.metrics.split import opaque_depth
 
@@ -205,6 +211,8 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
     psnr_full = float(np.mean([psnr(f, g) for f, g in zip(full, gt)]))
     rows, pictures, failures = [], {"ground truth": gt[:3], "full render": full[:3]}, ([], [])
     for split in splits:
+        if split == "refit":
+            trained.refitted_static(progress=True)  # minutes: show them
         still, still_depth = render(trained.static_field(split))
         scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object,
                            reference)
@@ -213,7 +221,7 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
         rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores,
                      **by_frames})
         pictures[f"static: {split}"] = still[:3]
-        if split == "masked":
+        if split == FAILURES_OF:
             failures = failure_crops(still, full, gt, gt_static, mask & seen)
     pictures["exact static"] = gt_static[:3]
     return rows, pictures, failures
@@ -225,13 +233,14 @@ def _pct(v) -> str:
 
 def write_table(rows: list[dict], labels, out: Path) -> None:
     write_csv(rows, out / "static_split.csv")
-    head = ("| run | steps | PSNR | static split | still PSNR | behind seen % | shown % | absent % colour / depth | "
+    head = ("| run | steps | PSNR | static split | still PSNR vs full / exact (full render vs exact) | behind seen % | shown % | absent % colour / depth | "
             + " | ".join(f"{label}: absent % colour / depth (behind seen %)" for label in labels) + " |")
     lines = [head, "|" + "---|" * (8 + len(labels))]
     for r in rows:
         per = " | ".join(f"{_pct(r[f'absent_{label}'])} / {_pct(r[f'depth_absent_{label}'])} "
                          f"({_pct(r[f'seen_{label}'])})" for label in labels)
-        lines.append(f"| {r['run']} | {r['steps']} | {r['psnr']:.2f} | {r['split']} | {r['still_psnr']:.2f} | "
+        lines.append(f"| {r['run']} | {r['steps']} | {r['psnr']:.2f} | {r['split']} | {r['still_psnr']:.2f} / "
+                     f"{r['still_psnr_exact']:.2f} ({r['full_still_psnr_exact']:.2f}) | "
                      f"{_pct(r['moving_seen'])} | {_pct(r['moving_rendered'])} | "
                      f"{_pct(r['absent'])} / {_pct(r['depth_absent'])} | {per} |")
     lines += ["", "Against the field's own render at the times the moving content is elsewhere: absent % "
@@ -243,14 +252,15 @@ def write_table(rows: list[dict], labels, out: Path) -> None:
         lines.append(f"| {r['run']} | {r['split']} | " + " | ".join(own) + " |")
     keys = [_bin_key(lo, hi) for lo, hi in FRAME_BINS]
     lines += ["", "Absent % (colour) by the number of training frames that saw what lies behind the object "
-              "(pixels in the group), masked split", "",
-              "| run | object | " + " | ".join(f"{k} frames" for k in keys) + " |", "|" + "---|" * (2 + len(keys))]
+              "(pixels in the group)", "",
+              "| run | static split | object | " + " | ".join(f"{k} frames" for k in keys) + " |",
+              "|" + "---|" * (3 + len(keys))]
     for r in rows:
-        if r["split"] != "masked":
+        if r["split"] not in SPLITS_BY_FRAMES:
             continue
         for label in ("all", *labels):
             cells = [f"{_pct(r[f'{label}_absent_frames_{k}'])} ({r[f'{label}_pixels_frames_{k}']})" for k in keys]
-            lines.append(f"| {r['run']} | {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {r['run']} | {r['split']} | {label} | " + " | ".join(cells) + " |")
     (out / "static_split.md").write_text("\n".join(lines) + "\n")
 
 
@@ -283,8 +293,8 @@ def main(argv=None) -> None:
     names = list(pictures)
     plot_image_grid([tuple(pictures[n][i] for n in names) for i in range(3)], names, root / "static_split.png",
                     panel_size=(2.0, 2.2))  # the first configuration's longest run, first 3 test views
-    if failures[0]:  # where the first configuration's longest run fails the colour test with the masked split
-        plot_image_grid(failures[0], ["exact", "exact static", "full render", "static: masked", "failed (magenta)"],
+    if failures[0]:  # where the first configuration's longest run fails the colour test with the FAILURES_OF split
+        plot_image_grid(failures[0], ["exact", "exact static", "full render", f"static: {FAILURES_OF}", "failed (magenta)"],
                         root / "static_split_failures.png", panel_size=(2.0, 2.2), row_labels=failures[1])
     print((root / "static_split.md").read_text())
 

@@ -29,7 +29,8 @@ the mask, the sampled time at which the masked alpha around it is smallest: the 
 content is farthest away.
 
 :class:`MaskedDensity` renders a field with zero density in the mask's voxels and, given the full
-dynamic field and those times, evaluates the voxels around the mask at them.
+dynamic field and those times, evaluates the voxels around the mask at them. :class:`VoxelWeight`
+renders how much of each ray's weight falls in the mask's voxels.
 """
 
 from __future__ import annotations
@@ -181,3 +182,23 @@ class MaskedDensity(eqx.Module):
 
     def rgb_from_features(self, feat, d):
         return self.field.rgb_from_features(feat, d)
+
+
+class VoxelWeight(eqx.Module):
+    """``field``'s density with colour 1 inside the occupied voxels of ``voxels`` and 0 elsewhere: on a
+    black background, the rendered colour of a ray is the compositing weight it puts inside them."""
+
+    field: eqx.Module
+    voxels: OccupancyGrid
+
+    @property
+    def aabb(self):
+        return self.field.aabb
+
+    def density_and_features(self, x, t=None):
+        inside, idx = nearest_grid_point(x, self.voxels.aabb, self.voxels.mask.shape)
+        hit = inside & self.voxels.mask[idx[..., 0], idx[..., 1], idx[..., 2]]
+        return self.field.density(x, t), jnp.broadcast_to(hit.astype(x.dtype)[:, None], (x.shape[0], 3))
+
+    def rgb_from_features(self, feat, d):
+        return feat

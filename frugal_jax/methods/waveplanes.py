@@ -37,14 +37,17 @@ from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
+from .static_refit import REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
 
 
 #: How :meth:`WavePlanesRun.static_field` removes the moving content: each space-time plane made constant
-#: in time (:data:`frugal_jax.fields.planes.STATIC_REDUCTIONS`), or ``"masked"``: the median planes with
+#: in time (:data:`frugal_jax.fields.planes.STATIC_REDUCTIONS`); ``"masked"``: the median planes with
 #: zero density in the voxels of the moving content and the full field around them at the time that content
-#: is away (:mod:`frugal_jax.fields.moving`).
-STATIC_SPLITS = (*STATIC_REDUCTIONS, "masked")
+#: is away (:mod:`frugal_jax.fields.moving`); ``"refit"``: the median planes without those voxels, their
+#: space planes and decoder trained again on the training rays the moving content leaves alone
+#: (:mod:`.static_refit`).
+STATIC_SPLITS = (*STATIC_REDUCTIONS, "masked", "refit")
 
 
 def check_static_split(split: str) -> str:
@@ -85,6 +88,9 @@ class WavePlanesConfig:
     budget_margin: float = 1.3
     compress_threshold: float = 0.1
     static_split: str = "median"  # the static render: one of STATIC_SPLITS (WavePlanesRun.static_field)
+    refit_steps: int = REFIT_STEPS  # the "refit" static split (methods/static_refit.py)
+    refit_lr: float = REFIT_LR
+    refit_max_weight: float = REFIT_MAX_WEIGHT
     eval_chunk: int = 4096
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -234,6 +240,7 @@ class PlaneRun:
         self.optimizer = cfg.optimizer(field)
         self.state = init_state(field, self.optimizer, k_state)
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
+        self._refit = None  # ((step, refit settings), field): the "refit" static split made last
         self._refresh_settings()
 
     @property
@@ -318,15 +325,40 @@ class PlaneRun:
         voxels whose alpha changes over time, whole objects with their cores
         (:func:`frugal_jax.fields.moving.moving_voxels`), and renders the voxels next to them with the
         full field at the time the moving content is farthest from them
-        (:func:`frugal_jax.fields.moving.time_away`)."""
+        (:func:`frugal_jax.fields.moving.time_away`); ``"refit"`` trains the space planes and decoder of
+        the median planes without those voxels again, on the training rays the moving content leaves
+        alone (:meth:`refitted_static`; minutes of training on a CPU)."""
         split = check_static_split(self.cfg.static_split if split is None else split)
-        if split != "masked":
+        if split in STATIC_REDUCTIONS:
             return self.state.params.static_only(split)
+        self._require_dynamic(split)
+        if split == "refit":
+            return self.refitted_static()
         full = planes_of(self.state.params)
         alpha = alpha_over_time(full)
         moving = moving_voxels(alpha)
         return MaskedDensity.from_voxels(planes_of(self.state.params.static_only("median")), moving,
                                          dynamic=full, away=time_away(alpha, moving))
+
+    def _require_dynamic(self, split: str) -> None:
+        if not self.dynamic:
+            raise ValueError(f"the {split!r} static split needs a dynamic run: a static scene has no moving content")
+
+    def refitted_static(self, progress: bool = False):
+        """The ``"refit"`` static split (:func:`frugal_jax.methods.static_refit.refit_static` with the config's
+        ``refit_*`` settings), trained once per training step and settings and kept."""
+        self._require_dynamic("refit")
+        cfg = self.cfg
+        key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight)
+        if self._refit is None or self._refit[0] != key:
+            full = planes_of(self.state.params)
+            field, _ = refit_static(planes_of(self.state.params.static_only("median")), full,
+                                    moving_voxels(alpha_over_time(full)), self.grid, self.rays, self.settings,
+                                    batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
+                                    steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight,
+                                    budget_margin=cfg.budget_margin, seed=cfg.seed, progress=progress)
+            self._refit = (key, field)
+        return self._refit[1]
 
     def extra_renders(self, rundir, views) -> None:
         """The coefficient planes (WavePlanes) and, for dynamic runs, the static render

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from frugal_jax.fields.moving import (MaskedDensity, alpha_over_time, drop_small_components, fill_slice_holes,
-                                     moving_voxels, time_away)
-from frugal_jax.render.occupancy import dense_points
+from frugal_jax.fields.moving import (MaskedDensity, VoxelWeight, alpha_over_time, drop_small_components,
+                                     fill_slice_holes, moving_voxels, time_away)
+from frugal_jax.render.occupancy import OccupancyGrid, dense_points
+from frugal_jax.render.volume import RenderSettings, render_rays
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes
 
 N, T = 40, 16
@@ -195,3 +196,34 @@ def test_masked_density_takes_the_dynamic_field_at_the_times_away():
     np.testing.assert_allclose(np.asarray(field.rgb(x, x, t)), np.asarray(feat))
     with pytest.raises(ValueError, match="both"):
         MaskedDensity.from_voxels(Drift(box), removed, away=away)
+
+
+class Uniform(eqx.Module):
+    """A closed-form density: sigma = 2 everywhere, at every time."""
+
+    aabb: jax.Array
+
+    def density(self, x, t=None):
+        return jnp.full(x.shape[:1], 2.0)
+
+
+def test_voxel_weight_is_the_weight_a_ray_puts_in_the_voxels():
+    box = jnp.asarray([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+    upper = np.zeros((8, 8, 8), bool)
+    upper[:, :, 4:] = True  # grid points z > 0: nearest to points with z > 0
+    xy = np.stack(np.meshgrid(np.linspace(-0.7, 0.7, 3), np.linspace(-0.7, 0.7, 3)), -1).reshape(-1, 2)
+    o = jnp.asarray(np.concatenate([xy, np.full((9, 1), -3.0)], 1), jnp.float32)
+    d = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), o.shape)
+    settings = RenderSettings(n_samples=256, near=0.0, far=10.0, sampling="box", step=0.01, background=None)
+    t = jnp.full(9, 0.5)
+
+    def weight(mask):
+        field = VoxelWeight(Uniform(box), OccupancyGrid(mask=jnp.asarray(mask), aabb=box))
+        return render_rays(field, None, o, d, jax.random.PRNGKey(0), settings, times=t)
+
+    # each ray crosses z in [-1, 0] then [0, 1] at sigma = 2: exp(-2) (1 - exp(-2)) of its weight lies above z = 0
+    np.testing.assert_allclose(np.asarray(weight(upper)["rgb"]), np.exp(-2.0) * (1 - np.exp(-2.0)), rtol=0.02)
+    everywhere = weight(np.ones((8, 8, 8), bool))
+    np.testing.assert_allclose(np.asarray(everywhere["rgb"]), np.repeat(np.asarray(everywhere["opacity"])[:, None], 3, 1),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(everywhere["opacity"]), 1 - np.exp(-4.0), rtol=0.02)

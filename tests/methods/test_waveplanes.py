@@ -1,5 +1,6 @@
 """WavePlanes and K-Planes end to end on a tiny dynamic D-NeRF scene, plus the static split score."""
 
+import dataclasses
 import json
 
 import jax
@@ -63,6 +64,12 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     assert isinstance(masked, MaskedDensity) and masked.removed.mask.shape == (96, 96, 96)
     assert masked.away.shape == (96, 96, 96) and masked.dynamic.dynamic  # the full field around the mask
     assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
+    run.cfg = dataclasses.replace(run.cfg, refit_steps=2)  # the same voxels, the space planes trained again
+    refit = run.static_field("refit")
+    assert isinstance(refit, MaskedDensity) and refit.dynamic is None
+    np.testing.assert_array_equal(np.asarray(refit.removed.mask), np.asarray(masked.removed.mask))
+    assert run.static_field("refit") is refit  # trained once per training step
+    assert np.isfinite(run.render_view(v, field=refit)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
     assert isinstance(zeroed, WavePlanes) and all(
@@ -104,6 +111,10 @@ def test_kplanes_and_static_scenes(scene_dir, tmp_path):
     curve = read_curve(tmp_path / "wp_static" / "curve.csv")
     assert "time_smooth" not in curve and "plane_tv" in curve and np.isfinite(m["psnr"])
     assert not (tmp_path / "wp_static" / "renders" / "test_000_static.png").exists()
+    still, _ = runs.open_run(tmp_path / "wp_static")
+    for split in ("masked", "refit"):
+        with pytest.raises(ValueError, match="needs a dynamic run"):
+            still.static_field(split)
 
 
 def test_waveplanes_trains_on_multiview_video(tmp_path):

@@ -1,0 +1,111 @@
+"""The static part of a dynamic plane field, refitted to the training rays its moving content leaves alone.
+
+The masked split (:mod:`frugal_jax.fields.moving`) removes the voxels of the moving content from the
+temporal median of the planes. What it cannot fix is the still content those planes hold: the
+product of space and space-time planes fits a slab under a spinning box only at the times the
+box leaves it, and the median over time mixes the box into it.
+
+The refit asks the training images instead. In the full field at a ray's capture time, the
+compositing weight a ray puts inside the moving voxels (:func:`weight_in_voxels`) says whether the
+moving content shows along it. A ray with almost none (``max_weight``) sees only still content, so a
+static field must reproduce its colour. Starting from the masked median field, :func:`refit_static`
+trains the space planes and the decoder on those rays, with the moving voxels kept empty and the
+space-time planes fixed (constant in time, so the result stays static). The rays through the moving
+voxels at the times the content is elsewhere are among them: they supervise what lies behind it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from ..fields.moving import MaskedDensity, VoxelWeight
+from ..fields.planes import PlaneField, time_plane_ids
+from ..losses.planes import total_plane_tv
+from ..render.occupancy import OccupancyGrid
+from ..render.volume import RenderSettings, render_rays
+from ..train.state import init_state, make_train_step
+from .tensorf import grown_budgets, render_image_rays
+
+#: Refit defaults: steps, Adam's learning rate (cosine decay to 0), and the largest weight a kept ray
+#: may put inside the moving voxels.
+REFIT_STEPS, REFIT_LR, REFIT_MAX_WEIGHT = 1500, 1e-2, 0.05
+
+
+def weight_in_voxels(field, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings, voxels: OccupancyGrid,
+                     chunk: int) -> np.ndarray:
+    """(M,) compositing weight that each of ``rays`` (origins, directions and capture times, M each) puts
+    in the occupied voxels of ``voxels`` when ``field`` is rendered at the rays' times."""
+    black = dataclasses.replace(settings, background=None)
+    out = render_image_rays(VoxelWeight(field, voxels), grid, np.asarray(rays["origins"]),
+                            np.asarray(rays["directions"]), black, chunk, np.asarray(rays["times"]))
+    return out["rgb"][:, 0]
+
+
+def space_labels(field: MaskedDensity):
+    """Optimiser labels of a masked plane field: 'train' for its space planes and decoder, 'frozen' for
+    the space-time planes, the box and the removed voxels."""
+    planes = field.field
+    labels = jax.tree_util.tree_map(lambda _: "frozen", eqx.filter(field, eqx.is_array))
+    moving = set(time_plane_ids(planes.axes))
+    for s, scale in enumerate(planes.planes):
+        for i in range(len(scale)):
+            if i not in moving:
+                labels = eqx.tree_at(lambda f, s=s, i=i: f.field.planes[s][i], labels, "train")
+    decoder = jax.tree_util.tree_map(lambda _: "train", eqx.filter(planes.decoder, eqx.is_array))
+    return eqx.tree_at(lambda f: f.field.decoder, labels, decoder)
+
+
+def refit_loss(params: MaskedDensity, key, grid, rays: dict, settings: RenderSettings, batch_rays: int,
+               plane_tv: float):
+    """Photometric MSE on a random batch of ``rays`` plus plane TV on the static planes. Returns (total, logs)."""
+    k_idx, k_jit = jax.random.split(key)
+    idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
+    batch = {k: v[idx] for k, v in rays.items()}
+    out = render_rays(params, grid, batch["origins"], batch["directions"], k_jit, settings, randomize=True,
+                      times=batch["times"])
+    mse = jnp.mean(jnp.square(out["rgb"] - batch["rgb"]))
+    logs = {"rgb": mse, "occupied": out["occupied"], "density_overflow": out["density_overflow"],
+            "color_overflow": out["color_overflow"], "color_evals": out["color_evals"]}
+    return mse + plane_tv * total_plane_tv(params.field), logs
+
+
+def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
+                 *, batch_rays: int, plane_tv: float, chunk: int, steps: int = REFIT_STEPS, lr: float = REFIT_LR,
+                 max_weight: float = REFIT_MAX_WEIGHT, budget_margin: float = 1.3, seed: int = 0,
+                 progress: bool = True) -> tuple[MaskedDensity, dict]:
+    """``static`` (a plane field constant in time, e.g. the temporal median of ``full``'s planes) without the
+    (N, N, N) bool voxels ``removed``, its space planes and decoder trained for ``steps`` on the ``rays``
+    (origins, directions, rgb, times) whose weight inside ``removed`` in ``full`` is at most ``max_weight``.
+
+    Returns the refitted :class:`~frugal_jax.fields.moving.MaskedDensity` and a dict with ``kept_rays``
+    (the share of rays trained on) and ``rgb`` (the MSE of the last step's batch)."""
+    if steps < 1:
+        raise ValueError(f"the refit needs at least one step, got {steps}")
+    if static.dynamic and any(float(jnp.ptp(s[i], axis=1).max()) > 0 for s in static.planes
+                              for i in time_plane_ids(static.axes)):
+        raise ValueError("refit_static starts from a static part: its space-time planes must be constant in time")
+    masked = MaskedDensity.from_voxels(static, removed)
+    weight = weight_in_voxels(full, grid, rays, settings, masked.removed, chunk)
+    keep = weight <= max_weight
+    if not keep.any():
+        raise ValueError(f"no training ray puts at most {max_weight} of its weight outside the moving content")
+    kept = {k: jnp.asarray(np.asarray(rays[k])[keep]) for k in ("origins", "directions", "rgb", "times")}
+    optimizer = optax.multi_transform({"train": optax.adam(optax.cosine_decay_schedule(lr, steps)),
+                                       "frozen": optax.set_to_zero()}, space_labels(masked))
+    state = init_state(masked, optimizer, jax.random.PRNGKey(seed))
+    step = make_train_step(refit_loss, optimizer)
+    budgets = (settings.density_budget, settings.color_budget)
+    logs = {}
+    for _ in tqdm(range(steps), disable=not progress, desc="static refit", dynamic_ncols=True):
+        s = dataclasses.replace(settings, density_budget=budgets[0], color_budget=budgets[1])
+        state, logs = step(state, grid, kept, s, batch_rays, plane_tv)
+        logs = {k: float(v) for k, v in logs.items()}
+        budgets = grown_budgets(logs, batch_rays, budget_margin, *budgets)
+    return state.params, {"kept_rays": float(keep.mean()), "rgb": logs["rgb"]}

@@ -1,0 +1,86 @@
+"""The refitted static split (frugal_jax.methods.static_refit) on a constructed scene with a closed-form blocker."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from frugal_jax.fields.moving import MaskedDensity
+from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes, time_plane_ids
+from frugal_jax.methods.static_refit import refit_static
+from frugal_jax.methods.tensorf import render_image_rays
+from frugal_jax.render.occupancy import dense_points
+from frugal_jax.render.volume import RenderSettings
+
+BOX = jnp.asarray([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
+SETTINGS = RenderSettings(n_samples=48, near=0.0, far=10.0, sampling="box", step=2.0 / 40)
+
+
+class Blocker(eqx.Module):
+    """A closed-form dynamic field: sigma = 50 in the cube |x| < 0.3 before t = 0.5, 0 elsewhere and after."""
+
+    aabb: jax.Array
+
+    def density(self, x, t):
+        return 50.0 * (jnp.abs(x).max(-1) < 0.3) * (t < 0.5)
+
+
+def field(seed: int) -> PlaneField:
+    key = jax.random.PRNGKey(seed)
+    planes = init_planes(DYNAMIC_AXES, (8, 8, 8, 4), 4, key)  # space-time planes at the identity
+    return PlaneField((planes,), LinearDecoder(4, width=16, hidden_layers=1, key=key), BOX, DYNAMIC_AXES, "hp")
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """Rays along z through a 6 x 6 grid of (x, y), each at t = 0.25 and t = 0.75, coloured by another
+    plane field; the removed voxels are the grid points of the blocker's cube."""
+    xy = np.stack(np.meshgrid(np.linspace(-0.8, 0.8, 6), np.linspace(-0.8, 0.8, 6)), -1).reshape(-1, 2)
+    o = np.concatenate([xy, np.full((36, 1), -3.0)], 1).repeat(2, 0).astype(np.float32)
+    d = np.broadcast_to(np.float32([0.0, 0.0, 1.0]), o.shape).copy()
+    times = np.tile(np.float32([0.25, 0.75]), 36)
+    target = render_image_rays(field(7), None, o, d, SETTINGS, 72, times)["rgb"]
+    rays = {"origins": o, "directions": d, "rgb": target.astype(np.float32), "times": times}
+    removed = (np.abs(np.asarray(dense_points(BOX, (16, 16, 16)))).max(-1) < 0.3)
+    hits = (np.abs(o[:, :2]).max(-1) < 0.3) & (times < 0.5)  # rays that meet the blocker, closed form
+    return rays, removed, hits
+
+
+def refit(problem, **kw):
+    rays, removed, _ = problem
+    return refit_static(field(0), Blocker(BOX), removed, None, rays, SETTINGS, batch_rays=64, plane_tv=1e-4, chunk=72,
+                        progress=False, **{"steps": 40, **kw})
+
+
+def test_refit_trains_the_space_planes_on_the_rays_the_moving_content_leaves_alone(problem):
+    rays, removed, hits = problem
+    refitted, info = refit(problem)
+    assert info["kept_rays"] == pytest.approx(1 - hits.mean())  # 4 of the 36 columns, at t = 0.25 only
+    assert isinstance(refitted, MaskedDensity)
+    start = field(0)
+    for i in time_plane_ids(DYNAMIC_AXES):  # the space-time planes stay constant in time: the part stays static
+        np.testing.assert_array_equal(np.asarray(refitted.field.planes[0][i]), np.asarray(start.planes[0][i]))
+    assert not np.array_equal(np.asarray(refitted.field.planes[0][0]), np.asarray(start.planes[0][0]))
+    inside = dense_points(BOX, (16, 16, 16))[removed]
+    assert float(jnp.abs(refitted.density(inside, jnp.zeros(len(inside)))).max()) == 0.0
+
+    def error(f):
+        kept = ~hits
+        out = render_image_rays(f, None, rays["origins"][kept], rays["directions"][kept], SETTINGS, 72,
+                                rays["times"][kept])["rgb"]
+        return float(np.mean((out - rays["rgb"][kept]) ** 2))
+
+    assert error(refitted) < 0.5 * error(MaskedDensity.from_voxels(start, removed))
+
+
+def test_refit_refusals(problem):
+    rays, removed, _ = problem
+    wavy = field(0)
+    wavy = eqx.tree_at(lambda f: f.planes[0][2], wavy, wavy.planes[0][2].at[:, 0].set(2.0))
+    with pytest.raises(ValueError, match="constant in time"):
+        refit_static(wavy, Blocker(BOX), removed, None, rays, SETTINGS, batch_rays=64, plane_tv=0.0, chunk=72)
+    with pytest.raises(ValueError, match="no training ray"):
+        refit(problem, max_weight=-1.0)
+    with pytest.raises(ValueError, match="at least one step"):
+        refit(problem, steps=0)
