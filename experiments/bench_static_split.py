@@ -151,7 +151,8 @@ def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, refere
     s = static_split_scores(still, full, gt_static, gt, mask & seen)
     d = depth_absent(*depths, mask)
     row = {"still_psnr": still_psnr, "still_psnr_exact": pooled_masked_psnr(still, gt, ~mask),
-           "full_still_psnr_exact": pooled_masked_psnr(full, gt, ~mask), "moving_seen": float(seen[mask].mean()), "moving_rendered": s["moving_rendered"],
+           "full_still_psnr_exact": pooled_masked_psnr(full, gt, ~mask), "moving_seen": float(seen[mask].mean()),
+           "moving_rendered": s["moving_rendered"],
            "absent": s["moving_absent_where_rendered"], "depth_rendered": d["depth_rendered"],
            "depth_absent": d["depth_absent_where_rendered"],
            **own_reference_scores(still, full, reference, gt_static, gt, mask, seen)}
