@@ -29,9 +29,14 @@ A second table scores each static render against the field itself instead of the
 at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
 
-A third table splits the masked and refit splits' colour test by how many training frames saw what lies
-behind the object (:func:`frames_seeing`): where that is a few frames, the field has little to
-reconstruct it from.
+On each configuration's longest run, two more rows are references for the refit split
+(:func:`oracle_refits`): the refit on the training rays the exact scene shows free of moving content,
+and on every training ray with the exact static colour. The first is the best any choice of rays can
+do; the second leaves only the static field's own reconstruction error.
+
+A third table splits the colour test of the masked and refit splits and of those references by how
+many training frames saw what lies behind the object (:func:`frames_seeing`): where that is a few
+frames, the field has little to reconstruct it from.
 
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
 (the test views where the refit split fails the colour test most, cropped, failing pixels marked).
@@ -51,7 +56,9 @@ from bench_dynamic import CONFIGS, open_with_exact_scene, run_dir, run_one
 from benchlib import plot_image_grid, write_csv
 
 COMMON = {"batch_rays": 1024, "ndc_samples": 64}
-SPLITS_BY_FRAMES = ("masked", "refit")  # the splits whose colour test the third table splits by frame count
+#: References for the refit split, on each configuration's longest run (:func:`oracle_refits`).
+ORACLES = ("refit, exact masks", "refit, clean images")
+SPLITS_BY_FRAMES = ("masked", "refit", *ORACLES)  # the rows whose colour test the third table splits by frame count
 FAILURES_OF = "refit"  # the split whose failing pixels static_split_failures.png shows
 
 
@@ -140,6 +147,29 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
     return out
 
 
+def oracle_refits(trained, exact) -> dict:
+    """{:data:`ORACLES` name: field}: the refit split given what no split can know, as references for its
+    scores. Its space planes and decoder are trained with the run's refit settings
+    (:func:`frugal_jax.methods.static_refit.refit_static`) on the training rays whose pixel the exact
+    scene shows free of moving content (``exact masks``: the best any choice of rays can do), and on
+    every training ray coloured by the exact static image (``clean images``: what lies behind the moving
+    content is given too, so what fails is the static field's own reconstruction error)."""
+    from frugal_jax.methods.static_refit import refit_static
+
+    train = np.asarray(trained.scene.train_ids)
+    rays = {k: np.asarray(v) for k, v in trained.rays.items()}
+    if not np.allclose(exact.images[train].reshape(-1, 3), rays["rgb"], atol=1.5 / 255):
+        raise RuntimeError("the regenerated scene does not match the run's training rays")
+    full, median, _, moving = trained.moving_content()
+    cfg = trained.cfg
+    common = {"batch_rays": cfg.batch_rays, "plane_tv": cfg.plane_tv, "chunk": cfg.eval_chunk, "steps": cfg.refit_steps,
+              "lr": cfg.refit_lr, "budget_margin": cfg.budget_margin, "seed": cfg.seed, "progress": True}
+    free = ~exact.meta["moving_mask"][train].reshape(-1)
+    clean = {**rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
+    return {name: refit_static(median, full, moving, trained.grid, r, trained.settings, keep=keep, **common)[0]
+            for name, r, keep in ((ORACLES[0], rays, free), (ORACLES[1], clean, np.ones_like(free)))}
+
+
 def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:
     """Colour and depth scores of one static render against the full one (see the module docs):
     ``seen``: :func:`frames_seeing` > 0, ``depths`` = (static render, full render, exact static,
@@ -188,9 +218,10 @@ def failure_crops(still, full, gt, gt_static, counted, n_views: int = 4, margin:
     return rows, labels
 
 
-def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
-    """Rows of scores per static split, the renders {name: (N, H, W, 3)} of the first 3 test views, and
-    the :func:`failure_crops` of the :data:`FAILURES_OF` split (empty if it is not among ``splits``)."""
+def score_run(run: Path, splits, oracles: bool = False) -> tuple[list[dict], dict, tuple]:
+    """Rows of scores per static split (then per :func:`oracle_refits` field with ``oracles``), the renders
+    {name: (N, H, W, 3)} of the first 3 test views, and the :func:`failure_crops` of the :data:`FAILURES_OF`
+    split (empty if it is not among ``splits``)."""
     from frugal_jax.metrics import psnr
     from frugal_jax.metrics.split import opaque_depth
 
@@ -211,19 +242,27 @@ def score_run(run: Path, splits) -> tuple[list[dict], dict, tuple]:
     full, full_depth = render()
     psnr_full = float(np.mean([psnr(f, g) for f, g in zip(full, gt)]))
     rows, pictures, failures = [], {"ground truth": gt[:3], "full render": full[:3]}, ([], [])
-    for split in splits:
-        if split == "refit":
-            trained.refitted_static(progress=True)  # minutes: show them
-        still, still_depth = render(trained.static_field(split))
+
+    def score(split, field):
+        nonlocal failures
+        still, still_depth = render(field)
         scores = split_row(still, full, gt_static, gt, mask, seen, (still_depth, full_depth, *gt_depths), per_object,
                            reference)
         by_frames = {f"{label}_{k}": v for label, m in (("all", mask), *per_object.items())
                      for k, v in absent_by_frames(still, full, gt_static, gt, m, frames).items()}
         rows.append({"run": run.name, "steps": trained.step, "psnr": psnr_full, "split": split, **scores,
                      **by_frames})
-        pictures[f"static: {split}"] = still[:3]
+        if split in splits:
+            pictures[f"static: {split}"] = still[:3]
         if split == FAILURES_OF:
             failures = failure_crops(still, full, gt, gt_static, mask & seen)
+
+    for split in splits:
+        if split == "refit":
+            trained.refitted_static(progress=True)  # minutes: show them
+        score(split, trained.static_field(split))
+    for name, field in (oracle_refits(trained, exact) if oracles else {}).items():
+        score(name, field)
     pictures["exact static"] = gt_static[:3]
     return rows, pictures, failures
 
@@ -286,7 +325,7 @@ def main(argv=None) -> None:
         for steps in args.steps:
             run_one(root, "dynamic", config, steps, {**COMMON, **overrides}, suffix=f"{tag}-{steps}")
             run_rows, run_pictures, run_failures = score_run(run_dir(root, "dynamic", config, f"{tag}-{steps}"),
-                                                             STATIC_SPLITS)
+                                                             STATIC_SPLITS, oracles=steps == max(args.steps))
             rows += run_rows
             if config == args.configs[0]:
                 pictures, failures = run_pictures, run_failures

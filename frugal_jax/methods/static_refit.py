@@ -78,11 +78,13 @@ def refit_loss(params: MaskedDensity, key, grid, rays: dict, settings: RenderSet
 
 def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
                  *, batch_rays: int, plane_tv: float, chunk: int, steps: int = REFIT_STEPS, lr: float = REFIT_LR,
-                 max_weight: float = REFIT_MAX_WEIGHT, budget_margin: float = 1.3, seed: int = 0,
+                 max_weight: float = REFIT_MAX_WEIGHT, keep=None, budget_margin: float = 1.3, seed: int = 0,
                  progress: bool = True) -> tuple[MaskedDensity, dict]:
     """``static`` (a plane field constant in time, e.g. the temporal median of ``full``'s planes) without the
     (N, N, N) bool voxels ``removed``, its space planes and decoder trained for ``steps`` on the ``rays``
-    (origins, directions, rgb, times) whose weight inside ``removed`` in ``full`` is at most ``max_weight``.
+    (origins, directions, rgb, times) whose weight inside ``removed`` in ``full`` is at most ``max_weight``;
+    or, given ``keep`` ((M,) bool, one per ray: e.g. masks of the moving content from elsewhere), on
+    those rays (``full`` and ``max_weight`` are then unused).
 
     Returns the refitted :class:`~frugal_jax.fields.moving.MaskedDensity` and a dict with ``kept_rays``
     (the share of rays trained on) and ``rgb`` (the MSE of the last step's batch)."""
@@ -92,10 +94,16 @@ def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, 
                               for i in time_plane_ids(static.axes)):
         raise ValueError("refit_static starts from a static part: its space-time planes must be constant in time")
     masked = MaskedDensity.from_voxels(static, removed)
-    weight = weight_in_voxels(full, grid, rays, settings, masked.removed, chunk)
-    keep = weight <= max_weight
-    if not keep.any():
-        raise ValueError(f"no training ray puts at most {max_weight} of its weight outside the moving content")
+    if keep is None:
+        keep = weight_in_voxels(full, grid, rays, settings, masked.removed, chunk) <= max_weight
+        if not keep.any():
+            raise ValueError(f"no training ray puts at most {max_weight} of its weight outside the moving content")
+    else:
+        keep = np.asarray(keep)
+        if keep.dtype != bool or keep.shape != (len(rays["rgb"]),):
+            raise ValueError(f"keep must be one bool per ray, ({len(rays['rgb'])},), got {keep.dtype} {keep.shape}")
+        if not keep.any():
+            raise ValueError("keep selects no training ray")
     kept = {k: jnp.asarray(np.asarray(rays[k])[keep]) for k in ("origins", "directions", "rgb", "times")}
     optimizer = optax.multi_transform({"train": optax.adam(optax.cosine_decay_schedule(lr, steps)),
                                        "frozen": optax.set_to_zero()}, space_labels(masked))

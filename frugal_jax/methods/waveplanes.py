@@ -334,14 +334,14 @@ class PlaneRun:
         self._require_dynamic(split)
         if split == "refit":
             return self.refitted_static()
-        full, median, alpha, moving = self._moving_content()
+        full, median, alpha, moving = self.moving_content()
         return MaskedDensity.from_voxels(median, moving, dynamic=full, away=time_away(alpha, moving))
 
     def _require_dynamic(self, split: str) -> None:
         if not self.dynamic:
             raise ValueError(f"the {split!r} static split needs a dynamic run: a static scene has no moving content")
 
-    def _moving_content(self):
+    def moving_content(self):
         """The renderable full field, its temporal-median part, alpha over time and the voxels of its
         moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits."""
         full = planes_of(self.state.params)
@@ -355,7 +355,7 @@ class PlaneRun:
         cfg = self.cfg
         key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight)
         if self._refit is None or self._refit[0] != key:
-            full, median, _, moving = self._moving_content()
+            full, median, _, moving = self.moving_content()
             field, _ = refit_static(median, full, moving, self.grid, self.rays, self.settings,
                                     batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
                                     steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight,

@@ -84,3 +84,15 @@ def test_refit_refusals(problem):
         refit(problem, max_weight=-1.0)
     with pytest.raises(ValueError, match="at least one step"):
         refit(problem, steps=0)
+    with pytest.raises(ValueError, match="one bool per ray"):
+        refit(problem, keep=np.ones(len(rays["rgb"]) - 1, bool))
+    with pytest.raises(ValueError, match="selects no training ray"):
+        refit(problem, keep=np.zeros(len(rays["rgb"]), bool))
+
+
+def test_refit_trains_on_given_rays(problem):
+    """An explicit ``keep`` replaces the weight test: here every other ray."""
+    rays, removed, _ = problem
+    keep = np.arange(len(rays["rgb"])) % 2 == 0
+    _, info = refit(problem, keep=keep, steps=2, max_weight=-1.0)  # max_weight alone would keep no ray
+    assert info["kept_rays"] == 0.5
