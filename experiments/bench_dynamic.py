@@ -133,7 +133,7 @@ def compression_sweep(run: Path, out: Path, thresholds=THRESHOLDS) -> list[dict]
 
 def open_with_exact_scene(run: Path):
     """A trained dynamic run and the exact built-in scene regenerated for it (static images and
-    moving masks), checked against the run's test views."""
+    moving masks), checked against the run's training and test views."""
     from frugal_jax import runs
     from frugal_jax.data.synthetic.dynamic import make_dynamic_scene
 
@@ -141,8 +141,9 @@ def open_with_exact_scene(run: Path):
     scene = trained.scene
     w, h = SCENES["dynamic"]
     exact = make_dynamic_scene(width=w, height=h, views=len(scene.train_ids), test_views=len(scene.test_ids))
-    if not np.allclose(exact.images[scene.test_ids], scene.images[scene.test_ids], atol=1.5 / 255):
-        raise RuntimeError(f"{run}: the regenerated scene does not match the trained one's test views")
+    views = np.concatenate([scene.train_ids, scene.test_ids])
+    if not np.allclose(exact.images[views], scene.images[views], atol=1.5 / 255):
+        raise RuntimeError(f"{run}: the regenerated scene does not match the trained one's views")
     return trained, exact
 
 

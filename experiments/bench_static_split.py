@@ -41,7 +41,7 @@ frames, the field has little to reconstruct it from.
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
 (the test views where the refit split fails the colour test most, cropped, failing pixels marked).
 
-    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 55 min)
+    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 70 min)
     python experiments/bench_static_split.py --configs hp zam --steps 2000   # HP against ZAM fusion
 """
 
@@ -149,25 +149,16 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
 
 def oracle_refits(trained, exact) -> dict:
     """{:data:`ORACLES` name: field}: the refit split given what no split can know, as references for its
-    scores. Its space planes and decoder are trained with the run's refit settings
-    (:func:`frugal_jax.methods.static_refit.refit_static`) on the training rays whose pixel the exact
-    scene shows free of moving content (``exact masks``: the best any choice of rays can do), and on
-    every training ray coloured by the exact static image (``clean images``: what lies behind the moving
-    content is given too, so what fails is the static field's own reconstruction error)."""
-    from frugal_jax.methods.static_refit import refit_static
-
+    scores. Its space planes and decoder are trained with the run's refit settings (``PlaneRun.refit``)
+    on the training rays whose pixel the exact scene shows free of moving content (``exact masks``: the
+    best any choice of rays can do), and on every training ray coloured by the exact static image
+    (``clean images``: what lies behind the moving content is given too, so what fails is the static
+    field's own reconstruction error)."""
     train = np.asarray(trained.scene.train_ids)
-    rays = {k: np.asarray(v) for k, v in trained.rays.items()}
-    if not np.allclose(exact.images[train].reshape(-1, 3), rays["rgb"], atol=1.5 / 255):
-        raise RuntimeError("the regenerated scene does not match the run's training rays")
-    full, median, _, moving = trained.moving_content()
-    cfg = trained.cfg
-    common = {"batch_rays": cfg.batch_rays, "plane_tv": cfg.plane_tv, "chunk": cfg.eval_chunk, "steps": cfg.refit_steps,
-              "lr": cfg.refit_lr, "budget_margin": cfg.budget_margin, "seed": cfg.seed, "progress": True}
     free = ~exact.meta["moving_mask"][train].reshape(-1)
-    clean = {**rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
-    return {name: refit_static(median, full, moving, trained.grid, r, trained.settings, keep=keep, **common)[0]
-            for name, r, keep in ((ORACLES[0], rays, free), (ORACLES[1], clean, np.ones_like(free)))}
+    clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
+    return {ORACLES[0]: trained.refit(keep=free, progress=True),
+            ORACLES[1]: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
 
 
 def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:

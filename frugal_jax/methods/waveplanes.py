@@ -334,14 +334,14 @@ class PlaneRun:
         self._require_dynamic(split)
         if split == "refit":
             return self.refitted_static()
-        full, median, alpha, moving = self.moving_content()
+        full, median, alpha, moving = self._moving_content()
         return MaskedDensity.from_voxels(median, moving, dynamic=full, away=time_away(alpha, moving))
 
     def _require_dynamic(self, split: str) -> None:
         if not self.dynamic:
             raise ValueError(f"the {split!r} static split needs a dynamic run: a static scene has no moving content")
 
-    def moving_content(self):
+    def _moving_content(self):
         """The renderable full field, its temporal-median part, alpha over time and the voxels of its
         moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits."""
         full = planes_of(self.state.params)
@@ -349,19 +349,27 @@ class PlaneRun:
         return full, planes_of(self.state.params.static_only("median")), alpha, moving_voxels(alpha)
 
     def refitted_static(self, progress: bool = False):
-        """The ``"refit"`` static split (:func:`frugal_jax.methods.static_refit.refit_static` with the config's
-        ``refit_*`` settings), trained once per training step and settings and kept."""
-        self._require_dynamic("refit")
+        """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
+        and refit settings and kept."""
         cfg = self.cfg
         key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight)
         if self._refit is None or self._refit[0] != key:
-            full, median, _, moving = self.moving_content()
-            field, _ = refit_static(median, full, moving, self.grid, self.rays, self.settings,
-                                    batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
-                                    steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight,
-                                    budget_margin=cfg.budget_margin, seed=cfg.seed, progress=progress)
-            self._refit = (key, field)
+            self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
+
+    def refit(self, rays: dict | None = None, keep=None, progress: bool = False):
+        """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part without its moving
+        voxels, with the config's ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default
+        the training rays), those ``keep`` selects if given (one bool per ray), else those the weight test
+        keeps. Not kept: :meth:`refitted_static` keeps the refit split."""
+        self._require_dynamic("refit")
+        cfg = self.cfg
+        full, median, _, moving = self._moving_content()
+        field, _ = refit_static(median, full, moving, self.grid, self.rays if rays is None else rays, self.settings,
+                                batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
+                                steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight, keep=keep,
+                                budget_margin=cfg.budget_margin, seed=cfg.seed, progress=progress)
+        return field
 
     def extra_renders(self, rundir, views) -> None:
         """The coefficient planes (WavePlanes) and, for dynamic runs, the static render

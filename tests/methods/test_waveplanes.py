@@ -69,6 +69,9 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     assert isinstance(refit, MaskedDensity) and refit.dynamic is None
     np.testing.assert_array_equal(np.asarray(refit.removed.mask), np.asarray(masked.removed.mask))
     assert run.static_field("refit") is refit  # trained once per training step
+    given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
+    assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
+    np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
     assert np.isfinite(run.render_view(v, field=refit)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
