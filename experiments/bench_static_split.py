@@ -7,7 +7,7 @@ Then for each run and each static split (:data:`frugal_jax.methods.waveplanes.ST
 each space-time plane; ``masked``, the median planes without the voxels whose alpha changes
 over time and with the full field around them at the time that content is away,
 :mod:`frugal_jax.fields.moving`; ``refit``, the median planes without those voxels with their space
-planes and decoder trained again on the training rays the moving content leaves alone,
+planes and decoder trained again on the training rays that see only still content,
 :mod:`frugal_jax.methods.static_refit`), scores the static render of the 20 test views
 against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 
@@ -29,10 +29,11 @@ A second table scores each static render against the field itself instead of the
 at the times the moving content is elsewhere. It
 separates what the split leaves of the moving content from what the field gets wrong behind it.
 
-On each configuration's longest run, two more rows are references for the refit split
-(:func:`oracle_refits`): the refit on the training rays the exact scene shows free of moving content,
-and on every training ray with the exact static colour. The first is the best any choice of rays can
-do; the second leaves only the static field's own reconstruction error.
+On each configuration's longest run, three more rows are references for the refit split
+(:func:`reference_refits`): the refit on the rays the weight test keeps, without the agreement with the
+other views; on the training rays the exact scene shows free of moving content; and on every
+training ray with the exact static colour. The second is the best any choice of rays can do; the
+third leaves only the static field's own reconstruction error.
 
 A third table splits the colour test of the masked and refit splits and of those references by how
 many training frames saw what lies behind the object (:func:`frames_seeing`): where that is a few
@@ -48,6 +49,7 @@ Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +58,9 @@ from bench_dynamic import CONFIGS, open_with_exact_scene, run_dir, run_one
 from benchlib import plot_image_grid, write_csv
 
 COMMON = {"batch_rays": 1024, "ndc_samples": 64}
-#: References for the refit split, on each configuration's longest run (:func:`oracle_refits`).
-ORACLES = ("refit, exact masks", "refit, clean images")
-SPLITS_BY_FRAMES = ("masked", "refit", *ORACLES)  # the rows whose colour test the third table splits by frame count
+#: References for the refit split, on each configuration's longest run (:func:`reference_refits`).
+REFERENCES = ("refit, weight test only", "refit, exact masks", "refit, clean images")
+SPLITS_BY_FRAMES = ("masked", "refit", *REFERENCES)  # the rows whose colour test the third table splits by frame count
 FAILURES_OF = "refit"  # the split whose failing pixels static_split_failures.png shows
 
 
@@ -147,18 +149,25 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
     return out
 
 
-def oracle_refits(trained, exact) -> dict:
-    """{:data:`ORACLES` name: field}: the refit split given what no split can know, as references for its
-    scores. Its space planes and decoder are trained with the run's refit settings (``PlaneRun.refit``)
-    on the training rays whose pixel the exact scene shows free of moving content (``exact masks``: the
-    best any choice of rays can do), and on every training ray coloured by the exact static image
-    (``clean images``: what lies behind the moving content is given too, so what fails is the static
-    field's own reconstruction error)."""
+def reference_refits(trained, exact) -> dict:
+    """{:data:`REFERENCES` name: field}: references for the refit split's scores, its space planes and decoder
+    trained with the run's refit settings (``PlaneRun.refit``) on other choices of rays: those the weight
+    test keeps, without the agreement with the other views (``weight test only``); then two that no split
+    can know: the training rays whose pixel the exact scene shows free of moving content (``exact
+    masks``: the best any choice of rays can do), and every training ray coloured by the exact static
+    image (``clean images``: what lies behind the moving content is given too, so what fails is the
+    static field's own reconstruction error)."""
     train = np.asarray(trained.scene.train_ids)
     free = ~exact.meta["moving_mask"][train].reshape(-1)
     clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
-    return {ORACLES[0]: trained.refit(keep=free, progress=True),
-            ORACLES[1]: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
+    cfg = trained.cfg
+    trained.cfg = dataclasses.replace(cfg, refit_agree_mse=None)
+    try:
+        weight_only = trained.refit(progress=True)
+    finally:
+        trained.cfg = cfg
+    return {REFERENCES[0]: weight_only, REFERENCES[1]: trained.refit(keep=free, progress=True),
+            REFERENCES[2]: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
 
 
 def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:
@@ -209,8 +218,8 @@ def failure_crops(still, full, gt, gt_static, counted, n_views: int = 4, margin:
     return rows, labels
 
 
-def score_run(run: Path, splits, oracles: bool = False) -> tuple[list[dict], dict, tuple]:
-    """Rows of scores per static split (then per :func:`oracle_refits` field with ``oracles``), the renders
+def score_run(run: Path, splits, references: bool = False) -> tuple[list[dict], dict, tuple]:
+    """Rows of scores per static split (then per :func:`reference_refits` field with ``references``), the renders
     {name: (N, H, W, 3)} of the first 3 test views, and the :func:`failure_crops` of the :data:`FAILURES_OF`
     split (empty if it is not among ``splits``)."""
     from frugal_jax.metrics import psnr
@@ -252,7 +261,7 @@ def score_run(run: Path, splits, oracles: bool = False) -> tuple[list[dict], dic
         if split == "refit":
             trained.refitted_static(progress=True)  # minutes: show them
         score(split, trained.static_field(split))
-    for name, field in (oracle_refits(trained, exact) if oracles else {}).items():
+    for name, field in (reference_refits(trained, exact) if references else {}).items():
         score(name, field)
     pictures["exact static"] = gt_static[:3]
     return rows, pictures, failures
@@ -316,7 +325,7 @@ def main(argv=None) -> None:
         for steps in args.steps:
             run_one(root, "dynamic", config, steps, {**COMMON, **overrides}, suffix=f"{tag}-{steps}")
             run_rows, run_pictures, run_failures = score_run(run_dir(root, "dynamic", config, f"{tag}-{steps}"),
-                                                             STATIC_SPLITS, oracles=steps == max(args.steps))
+                                                             STATIC_SPLITS, references=steps == max(args.steps))
             rows += run_rows
             if config == args.configs[0]:
                 pictures, failures = run_pictures, run_failures

@@ -41,6 +41,9 @@ def parse_overrides(config_cls, pairs) -> dict:
 
 def _coerce(text: str, hint, key: str):
     origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if type(None) in args and len(args) == 2:  # an optional setting: "none" or its other type
+        return None if text.lower() == "none" else _coerce(text, next(a for a in args if a is not type(None)), key)
     try:
         if hint is bool:
             if text.lower() not in ("true", "false", "1", "0"):

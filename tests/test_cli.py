@@ -342,3 +342,13 @@ def test_bench_tables_and_plots_finished_runs(trained, tmp_path, capsys):
     capsys.readouterr()
     assert main(["bench", str(tmp_path / "nothing")]) == 2
     assert "no metrics.json" in _one_error_line(capsys)
+
+
+def test_optional_settings_read_none_or_their_type():
+    from frugal_jax.methods.waveplanes import WavePlanesConfig
+    from frugal_jax.runs import parse_overrides
+
+    assert parse_overrides(WavePlanesConfig, ["refit_agree_mse=none"]) == {"refit_agree_mse": None}
+    assert parse_overrides(WavePlanesConfig, ["refit_agree_mse=2e-3"]) == {"refit_agree_mse": 0.002}
+    with pytest.raises(ValueError, match="setting refit_agree_mse: cannot read 'low' as float"):
+        parse_overrides(WavePlanesConfig, ["refit_agree_mse=low"])

@@ -8,10 +8,15 @@ box leaves it, and the median over time mixes the box into it.
 The refit asks the training images instead. In the full field at a ray's capture time, the
 compositing weight a ray puts inside the moving voxels (:func:`weight_in_voxels`) says whether the
 moving content shows along it. A ray with almost none (``max_weight``) sees only still content, so a
-static field must reproduce its colour. Starting from the masked median field, :func:`refit_static`
-trains the space planes and the decoder on those rays, with the moving voxels kept empty and the
-space-time planes fixed (constant in time, so the result stays static). The rays through the moving
-voxels at the times the content is elsewhere are among them: they supervise what lies behind it.
+static field must reproduce its colour. The full field blurs its moving content over time, so the
+test also drops rays that show only still content. Where the rays are whole training images
+(:class:`~.view_agreement.ImageRays`), :func:`still_rays` keeps such a ray again when its colour
+agrees with the other images that see the point where the static field's ray ends
+(:func:`~.view_agreement.agreeing_rays`). Starting from the masked median field,
+:func:`refit_static` trains the space planes and the decoder on the kept rays, with the moving
+voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
+The rays through the moving voxels at the times the content is elsewhere are among them: they
+supervise what lies behind it.
 """
 
 from __future__ import annotations
@@ -32,20 +37,62 @@ from ..render.occupancy import OccupancyGrid
 from ..render.volume import RenderSettings, render_rays
 from ..train.state import init_state, make_train_step
 from .tensorf import grown_budgets, render_image_rays
+from .view_agreement import ImageRays, agreeing_rays
 
 #: Refit defaults: steps, Adam's learning rate (cosine decay to 0), and the largest weight a kept ray
 #: may put inside the moving voxels.
 REFIT_STEPS, REFIT_LR, REFIT_MAX_WEIGHT = 1500, 1e-2, 0.05
+#: A dropped ray agreeing with the other views is kept again: largest colour MSE to their median, how
+#: far (in spacings of the moving voxels' grid) a view's ray may end from the point, and rounds.
+AGREE_MSE, AGREE_TOL, AGREE_ROUNDS = 1e-3, 2.0, 2
 
 
 def weight_in_voxels(field, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings, voxels: OccupancyGrid,
-                     chunk: int) -> np.ndarray:
-    """(M,) compositing weight that each of ``rays`` (origins, directions and capture times, M each) puts
-    in the occupied voxels of ``voxels`` when ``field`` is rendered at the rays' times."""
+                     chunk: int) -> dict:
+    """``field`` rendered along ``rays`` (origins, directions and capture times, M each) at the rays' times:
+    dict of ``weight`` (M,), the compositing weight each ray puts in the occupied voxels of ``voxels``,
+    and the ``depth`` (M,, expected distance of termination) and ``opacity`` (M,) of ``field``'s render."""
     black = dataclasses.replace(settings, background=None)
     out = render_image_rays(VoxelWeight(field, voxels), grid, np.asarray(rays["origins"]),
                             np.asarray(rays["directions"]), black, chunk, np.asarray(rays["times"]))
-    return out["rgb"][:, 0]
+    return {"weight": out["rgb"][:, 0], "depth": out["depth"], "opacity": out["opacity"]}
+
+
+def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
+               chunk: int, *, max_weight: float = REFIT_MAX_WEIGHT, layout: ImageRays | None = None,
+               agree_mse: float | None = AGREE_MSE, agree_tol: float = AGREE_TOL,
+               agree_rounds: int = AGREE_ROUNDS) -> np.ndarray:
+    """(M,) bool: the ``rays`` (origins, directions, rgb, times) that see only still content (module docs).
+
+    The weight test keeps the rays that put at most ``max_weight`` of their weight in ``static.removed``
+    when ``full`` is rendered at their times. Given the ``layout`` of the rays (whole training images),
+    a dropped ray is kept again where its colour agrees within ``agree_mse`` with the other images that
+    see the point at which ``static``'s ray ends (:func:`.view_agreement.agreeing_rays`, ``agree_tol``
+    in spacings of the removed voxels' grid), the views being the kept rays that end in ``full``. Each
+    of ``agree_rounds`` rounds judges every dropped ray again, with the rays kept by the last round
+    among the views. ``agree_mse=None`` turns the agreement off."""
+    if agree_rounds < 1:
+        raise ValueError(f"agree_rounds must be at least 1, got {agree_rounds}")
+    full_out = weight_in_voxels(full, grid, rays, settings, static.removed, chunk)
+    weighed = full_out["weight"] <= max_weight
+    if layout is None or agree_mse is None or weighed.all():
+        return weighed
+    if len(weighed) != layout.n_rays:
+        raise ValueError(f"the layout describes {layout.n_rays} rays, the ray table has {len(weighed)}")
+    dropped = np.flatnonzero(~weighed)
+    o, d = (np.asarray(rays[k])[dropped] for k in ("origins", "directions"))
+    out = render_image_rays(static, grid, o, d, settings, chunk, np.asarray(rays["times"])[dropped])
+    ends = out["opacity"] > 0.5
+    candidates, points = dropped[ends], o[ends] + d[ends] * out["depth"][ends, None]
+    box = np.asarray(static.removed.aabb)
+    spacing = float((box[1] - box[0]).max()) / (static.removed.mask.shape[0] - 1)
+    keep = weighed
+    for _ in range(agree_rounds):
+        agree = agreeing_rays(candidates, points, layout, keep & (full_out["opacity"] > 0.5), full_out["depth"],
+                              np.asarray(rays["rgb"]), tol=agree_tol * spacing, max_mse=agree_mse)
+        keep = weighed.copy()
+        keep[candidates[agree]] = True
+    return keep
 
 
 def space_labels(field: MaskedDensity):
@@ -78,13 +125,15 @@ def refit_loss(params: MaskedDensity, key, grid, rays: dict, settings: RenderSet
 
 def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
                  *, batch_rays: int, plane_tv: float, chunk: int, steps: int = REFIT_STEPS, lr: float = REFIT_LR,
-                 max_weight: float = REFIT_MAX_WEIGHT, keep=None, budget_margin: float = 1.3, seed: int = 0,
-                 progress: bool = True) -> tuple[MaskedDensity, dict]:
+                 max_weight: float = REFIT_MAX_WEIGHT, layout: ImageRays | None = None,
+                 agree_mse: float | None = AGREE_MSE, agree_tol: float = AGREE_TOL, agree_rounds: int = AGREE_ROUNDS,
+                 keep=None,
+                 budget_margin: float = 1.3, seed: int = 0, progress: bool = True) -> tuple[MaskedDensity, dict]:
     """``static`` (a plane field constant in time, e.g. the temporal median of ``full``'s planes) without the
     (N, N, N) bool voxels ``removed``, its space planes and decoder trained for ``steps`` on the ``rays``
-    (origins, directions, rgb, times) whose weight inside ``removed`` in ``full`` is at most ``max_weight``;
-    or, given ``keep`` ((M,) bool, one per ray: e.g. masks of the moving content from elsewhere), on
-    those rays (``full`` and ``max_weight`` are then unused).
+    (origins, directions, rgb, times) that see only still content (:func:`still_rays` with ``max_weight``
+    and the ``layout`` and ``agree_*`` settings); or, given ``keep`` ((M,) bool, one per ray: e.g. masks of
+    the moving content from elsewhere), on those rays (``full`` and the selection settings are then unused).
 
     Returns the refitted :class:`~frugal_jax.fields.moving.MaskedDensity` and a dict with ``kept_rays``
     (the share of rays trained on) and ``rgb`` (the MSE of the last step's batch)."""
@@ -95,7 +144,8 @@ def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, 
         raise ValueError("refit_static starts from a static part: its space-time planes must be constant in time")
     masked = MaskedDensity.from_voxels(static, removed)
     if keep is None:
-        keep = weight_in_voxels(full, grid, rays, settings, masked.removed, chunk) <= max_weight
+        keep = still_rays(full, masked, grid, rays, settings, chunk, max_weight=max_weight, layout=layout,
+                          agree_mse=agree_mse, agree_tol=agree_tol, agree_rounds=agree_rounds)
         if not keep.any():
             raise ValueError(f"no training ray puts at most {max_weight} of its weight outside the moving content")
     else:

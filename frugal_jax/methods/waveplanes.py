@@ -37,8 +37,9 @@ from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
-from .static_refit import REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static
+from .static_refit import AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
+from .view_agreement import ImageRays
 
 
 #: How :meth:`WavePlanesRun.static_field` removes the moving content: each space-time plane made constant
@@ -91,6 +92,9 @@ class WavePlanesConfig:
     refit_steps: int = REFIT_STEPS  # the "refit" static split (methods/static_refit.py)
     refit_lr: float = REFIT_LR
     refit_max_weight: float = REFIT_MAX_WEIGHT
+    refit_agree_mse: float | None = AGREE_MSE  # None: no ray the weight test drops is kept again
+    refit_agree_tol: float = AGREE_TOL
+    refit_agree_rounds: int = AGREE_ROUNDS
     eval_chunk: int = 4096
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -352,7 +356,8 @@ class PlaneRun:
         """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
         and refit settings and kept."""
         cfg = self.cfg
-        key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight)
+        key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight, cfg.refit_agree_mse, cfg.refit_agree_tol,
+               cfg.refit_agree_rounds)
         if self._refit is None or self._refit[0] != key:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
@@ -360,14 +365,19 @@ class PlaneRun:
     def refit(self, rays: dict | None = None, keep=None, progress: bool = False):
         """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part without its moving
         voxels, with the config's ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default
-        the training rays), those ``keep`` selects if given (one bool per ray), else those the weight test
-        keeps. Not kept: :meth:`refitted_static` keeps the refit split."""
+        the training rays), those ``keep`` selects if given (one bool per ray), else those that see only still
+        content (:func:`~frugal_jax.methods.static_refit.still_rays`: the weight test, then, on the training
+        rays, whose images are known, the agreement with the other views). Not kept: :meth:`refitted_static`
+        keeps the refit split."""
         self._require_dynamic("refit")
         cfg = self.cfg
         full, median, _, moving = self._moving_content()
+        layout = ImageRays.of(self.scene, self.scene.train_ids) if rays is None else None
         field, _ = refit_static(median, full, moving, self.grid, self.rays if rays is None else rays, self.settings,
                                 batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
-                                steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight, keep=keep,
+                                steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight, layout=layout,
+                                agree_mse=cfg.refit_agree_mse, agree_tol=cfg.refit_agree_tol,
+                                agree_rounds=cfg.refit_agree_rounds, keep=keep,
                                 budget_margin=cfg.budget_margin, seed=cfg.seed, progress=progress)
         return field
 

@@ -8,7 +8,9 @@ import pytest
 
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes, time_plane_ids
-from frugal_jax.methods.static_refit import refit_static
+from frugal_jax.cameras import intrinsics, look_at, pixel_centers, pixel_rays
+from frugal_jax.methods.static_refit import refit_static, still_rays
+from frugal_jax.methods.view_agreement import ImageRays
 from frugal_jax.methods.tensorf import render_image_rays
 from frugal_jax.render.occupancy import dense_points
 from frugal_jax.render.volume import RenderSettings
@@ -96,3 +98,55 @@ def test_refit_trains_on_given_rays(problem):
     keep = np.arange(len(rays["rgb"])) % 2 == 0
     _, info = refit(problem, keep=keep, steps=2, max_weight=-1.0)  # max_weight alone would keep no ray
     assert info["kept_rays"] == 0.5
+
+
+class Still(eqx.Module):
+    """A slab filling z > 0.5 of the box (sigma = 50) in a slowly varying colour; with ``cube``, also the
+    blocker's cube before t = 0.5, in red."""
+
+    aabb: jax.Array
+    cube: bool = eqx.field(static=True)
+
+    def density_and_features(self, x, t=None):
+        inside = (jnp.abs(x).max(-1) < 0.3) & (t < 0.5) if self.cube else jnp.zeros(x.shape[0], bool)
+        colour = jnp.stack([0.5 + 0.1 * jnp.sin(x[:, 0]), 0.5 + 0.1 * jnp.cos(x[:, 1]), jnp.full(x.shape[0], 0.4)], -1)
+        return 50.0 * ((x[:, 2] > 0.5) | inside), jnp.where(inside[:, None], jnp.array([1.0, 0.0, 0.0]), colour)
+
+    def density(self, x, t=None):
+        return self.density_and_features(x, t)[0]
+
+    def rgb_from_features(self, feat, d):
+        return feat
+
+
+def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
+    """Four 12 x 12 images of the slab, the cube there at t = 0.25: image 0 (t = 0.25) shows no cube, as if
+    the full field had invented it; images 1 and 2 see the slab at t = 0.75; image 3 shows the red cube at
+    t = 0.25 from image 0's camera. The weight test drops the rays through the cube in images 0 and 3; the
+    other views agree with image 0's, not with image 3's red."""
+    eyes, times, size = ((0.0, 0.0, -3.0), (0.6, 0.2, -3.0), (-0.5, -0.6, -3.0), (0.0, 0.0, -3.0)), (0.25, 0.75, 0.75, 0.25), 12
+    k = intrinsics(24.0, 24.0, size / 2, size / 2)
+    layout = ImageRays(np.stack([k] * 4), np.stack([look_at(e, (0.0, 0.0, 0.5), up=(0.0, 1.0, 0.0)) for e in eyes]),
+                       size, size)
+    o, d = (x.reshape(-1, 3).astype(np.float32) for x in pixel_rays(
+        layout.intrinsics[:, None, None], layout.c2w[:, None, None], np.broadcast_to(pixel_centers(size, size),
+                                                                                   (4, size, size, 2))))
+    t = np.repeat(np.float32(times), size * size)
+    full, clean = Still(BOX, cube=True), Still(BOX, cube=False)
+    image = np.repeat(np.arange(4), size * size)
+    rgb = np.where((image == 0)[:, None], render_image_rays(clean, None, o, d, SETTINGS, 144, t)["rgb"],
+                   render_image_rays(full, None, o, d, SETTINGS, 144, t)["rgb"]).astype(np.float32)
+    rays = {"origins": o, "directions": d, "rgb": rgb, "times": t}
+    static = MaskedDensity.from_voxels(clean, np.abs(np.asarray(dense_points(BOX, (16, 16, 16)))).max(-1) < 0.35)
+    args = (full, static, None, rays, SETTINGS, 144)
+    weight = still_rays(*args)
+    np.testing.assert_array_equal(weight, still_rays(*args, layout=layout, agree_mse=None))  # the weight test alone
+    through = render_image_rays(full, None, o, d, SETTINGS, 144, t)["rgb"][:, 1] < 0.2  # red: the cube in front
+    np.testing.assert_array_equal(~weight, through)  # the weight test drops the rays the cube stops
+    assert through[image == 0].sum() > 10 and through[image == 3].sum() > 10
+    agreed = still_rays(*args, layout=layout)
+    np.testing.assert_array_equal(agreed[image != 0], weight[image != 0])  # image 3's red is no still content
+    assert agreed[image == 0].all()  # images 1 and 2 see the slab behind the cube as image 0 shows it
+    np.testing.assert_array_equal(still_rays(*args, layout=layout, agree_mse=-1.0), weight)
+    with pytest.raises(ValueError, match="agree_rounds"):
+        still_rays(*args, layout=layout, agree_rounds=0)
