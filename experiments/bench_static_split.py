@@ -42,7 +42,7 @@ frames, the field has little to reconstruct it from.
 Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/static_split_failures.png``
 (the test views where the refit split fails the colour test most, cropped, failing pixels marked).
 
-    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 70 min)
+    python experiments/bench_static_split.py                     # HP, 500 and 2000 steps (about 75 min)
     python experiments/bench_static_split.py --configs hp zam --steps 2000   # HP against ZAM fusion
 """
 
