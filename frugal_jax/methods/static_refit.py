@@ -73,12 +73,12 @@ def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: di
     among the views. ``agree_mse=None`` turns the agreement off."""
     if agree_rounds < 1:
         raise ValueError(f"agree_rounds must be at least 1, got {agree_rounds}")
+    if layout is not None and len(rays["rgb"]) != layout.n_rays:
+        raise ValueError(f"the layout describes {layout.n_rays} rays, the ray table has {len(rays['rgb'])}")
     full_out = weight_in_voxels(full, grid, rays, settings, static.removed, chunk)
     weighed = full_out["weight"] <= max_weight
     if layout is None or agree_mse is None or weighed.all():
         return weighed
-    if len(weighed) != layout.n_rays:
-        raise ValueError(f"the layout describes {layout.n_rays} rays, the ray table has {len(weighed)}")
     dropped = np.flatnonzero(~weighed)
     o, d = (np.asarray(rays[k])[dropped] for k in ("origins", "directions"))
     out = render_image_rays(static, grid, o, d, settings, chunk, np.asarray(rays["times"])[dropped])

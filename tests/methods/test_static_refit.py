@@ -150,3 +150,5 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
     np.testing.assert_array_equal(still_rays(*args, layout=layout, agree_mse=-1.0), weight)
     with pytest.raises(ValueError, match="agree_rounds"):
         still_rays(*args, layout=layout, agree_rounds=0)
+    with pytest.raises(ValueError, match="the layout describes 432 rays, the ray table has 576"):
+        still_rays(*args, layout=ImageRays(layout.intrinsics[:3], layout.c2w[:3], size, size))
