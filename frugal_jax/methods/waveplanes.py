@@ -356,8 +356,7 @@ class PlaneRun:
         """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
         and refit settings and kept."""
         cfg = self.cfg
-        key = (self.step, cfg.refit_steps, cfg.refit_lr, cfg.refit_max_weight, cfg.refit_agree_mse, cfg.refit_agree_tol,
-               cfg.refit_agree_rounds)
+        key = (self.step, *(getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name.startswith("refit_")))
         if self._refit is None or self._refit[0] != key:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
