@@ -57,6 +57,10 @@ def check_static_split(split: str) -> str:
     return split
 
 
+#: the config settings besides ``refit_*`` that :meth:`WavePlanesRun.refit` reads
+REFIT_READS = ("batch_rays", "plane_tv", "budget_margin", "seed")
+
+
 @dataclasses.dataclass(frozen=True)
 class WavePlanesConfig:
     """WavePlanes hyper-parameters; names follow the code, defaults its D-NeRF config."""
@@ -196,20 +200,26 @@ def render_settings(cfg, scene: Scene, density_budget: float, color_budget: floa
                           weight_threshold=cfg.weight_threshold, background=background)
 
 
+@eqx.filter_jit
+def _density_at(field, x, t):
+    """A field's density at points x and times t (None: a static field), compiled once per field shape
+    (not once per occupancy update)."""
+    return field.density(x) if t is None else field.density(x, t)
+
+
 def occupancy_over_time(field, aabb, resolution: int, times, step: float, threshold: float,
                         chunk: int = 131072) -> OccupancyGrid:
     """Voxels where alpha = 1 - exp(-sigma step) reaches ``threshold`` at any of ``times`` (or, for a
     static field, at all), dilated by one voxel."""
     reso = (resolution,) * 3
     pts = dense_points(aabb, reso).reshape(-1, 3)
-    dens = eqx.filter_jit(lambda f, x, t: f.density(x) if t is None else f.density(x, t))
     sigma = jnp.zeros(pts.shape[0])
     for t in ([None] if times is None else times):
         parts = []
         for i in range(0, pts.shape[0], chunk):
             x = pts[i:i + chunk]
             tt = None if t is None else jnp.full((x.shape[0],), t, jnp.float32)
-            parts.append(dens(field, x, tt))
+            parts.append(_density_at(field, x, tt))
         sigma = jnp.maximum(sigma, jnp.concatenate(parts))
     alpha = 1.0 - jnp.exp(-sigma * step)
     return OccupancyGrid(mask=dilate(alpha.reshape(reso) >= threshold), aabb=jnp.asarray(aabb, jnp.float32))
@@ -245,6 +255,7 @@ class PlaneRun:
         self.state = init_state(field, self.optimizer, k_state)
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
         self._refit = None  # ((step, refit settings), field): the "refit" static split made last
+        self._moving = None  # (params, _moving_content of them): alpha over time is seconds of rendering
         self._refresh_settings()
 
     @property
@@ -347,16 +358,21 @@ class PlaneRun:
 
     def _moving_content(self):
         """The renderable full field, its temporal-median part, alpha over time and the voxels of its
-        moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits."""
-        full = planes_of(self.state.params)
-        alpha = alpha_over_time(full)
-        return full, planes_of(self.state.params.static_only("median")), alpha, moving_voxels(alpha)
+        moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits
+        and kept until the parameters change."""
+        params = self.state.params
+        if self._moving is None or self._moving[0] is not params:
+            full = planes_of(params)
+            alpha = alpha_over_time(full)
+            self._moving = (params, (full, planes_of(params.static_only("median")), alpha, moving_voxels(alpha)))
+        return self._moving[1]
 
     def refitted_static(self, progress: bool = False):
         """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
         and refit settings and kept."""
         cfg = self.cfg
-        key = (self.step, *(getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name.startswith("refit_")))
+        key = (self.step, *(getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+                            if f.name.startswith("refit_") or f.name in REFIT_READS))
         if self._refit is None or self._refit[0] != key:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]

@@ -63,12 +63,15 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     masked = run.static_field("masked")  # the median planes without the moving voxels
     assert isinstance(masked, MaskedDensity) and masked.removed.mask.shape == (96, 96, 96)
     assert masked.away.shape == (96, 96, 96) and masked.dynamic.dynamic  # the full field around the mask
+    assert run._moving_content() is run._moving_content()  # alpha over time: once per set of parameters
     assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
     run.cfg = dataclasses.replace(run.cfg, refit_steps=2)  # the same voxels, the space planes trained again
     refit = run.static_field("refit")
     assert isinstance(refit, MaskedDensity) and refit.dynamic is None
     np.testing.assert_array_equal(np.asarray(refit.removed.mask), np.asarray(masked.removed.mask))
     assert run.static_field("refit") is refit  # trained once per training step
+    run.cfg = dataclasses.replace(run.cfg, refit_steps=2, seed=run.cfg.seed + 1)  # and per setting it reads
+    assert run.static_field("refit") is not refit
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
