@@ -7,6 +7,9 @@ Planes are stored channels-last, (A, B, R); lines (L, R).
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 
 
@@ -38,6 +41,9 @@ def sample_line(line, c):
     return (1 - w)[:, None] * line[i] + w[:, None] * line[i1]
 
 
+# jitted: called eagerly (grid upsampling, a coarse scale's render) it is one compiled program per shape
+# instead of some twenty op-by-op ones; inside a jitted step it is inlined as before
+@partial(jax.jit, static_argnames=("size_a", "size_b"))
 def resize_plane(plane, size_a: int, size_b: int):
     """Bilinearly resample a (A, B, R) plane to (size_a, size_b, R), corners aligned."""
     a, b = jnp.meshgrid(jnp.linspace(-1, 1, size_a), jnp.linspace(-1, 1, size_b), indexing="ij")
@@ -45,6 +51,7 @@ def resize_plane(plane, size_a: int, size_b: int):
     return out.reshape(size_a, size_b, plane.shape[-1])
 
 
+@partial(jax.jit, static_argnames=("size",))
 def resize_line(line, size: int):
     """Linearly resample a (L, R) line to (size, R), corners aligned."""
     return sample_line(line, jnp.linspace(-1, 1, size))

@@ -272,12 +272,17 @@ def grown_budgets(logs: dict, batch_rays: int, margin: float, density_budget: fl
     return density_budget, color_budget
 
 
+@eqx.filter_jit
+def _density(field, x):
+    """A field's density at points x, compiled once per field shape (not once per alpha-mask update)."""
+    return field.density(x)
+
+
 def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262144) -> OccupancyGrid:
     """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded."""
     reso = field.resolution
     pts = dense_points(field.aabb, reso).reshape(-1, 3)
-    density = eqx.filter_jit(lambda f, x: f.density(x))
-    sigma = jnp.concatenate([density(field, pts[i:i + chunk]) for i in range(0, pts.shape[0], chunk)])
+    sigma = jnp.concatenate([_density(field, pts[i:i + chunk]) for i in range(0, pts.shape[0], chunk)])
     alpha = 1.0 - jnp.exp(-sigma * step)
     mask = dilate(alpha.reshape(tuple(int(r) for r in reso)) >= threshold)
     return OccupancyGrid(mask=mask, aabb=field.aabb)
