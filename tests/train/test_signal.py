@@ -17,8 +17,10 @@ STEPS = 100
 
 
 def _cli(*args):
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               JAX_COMPILATION_CACHE_DIR=os.environ["FRUGAL_JAX_TEST_CACHE"])
+    # every program cached, small ones too: the second parameter's two processes then load rather than compile
+    # the few hundred small programs of a tiny run (both tests: 90 s instead of 100 s)
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=os.environ["FRUGAL_JAX_TEST_CACHE"],
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     return subprocess.Popen([sys.executable, "-m", "frugal_jax.cli", *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
