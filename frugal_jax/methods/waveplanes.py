@@ -369,7 +369,7 @@ class PlaneRun:
 
     def refitted_static(self, progress: bool = False):
         """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
-        and refit settings and kept."""
+        and set of the settings it reads (``refit_*`` and :data:`REFIT_READS`) and kept."""
         cfg = self.cfg
         key = (self.step, *(getattr(cfg, f.name) for f in dataclasses.fields(cfg)
                             if f.name.startswith("refit_") or f.name in REFIT_READS))
