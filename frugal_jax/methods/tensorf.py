@@ -22,7 +22,7 @@ from ..data.scene import Scene
 from ..fields.tensorf import TensoRFVM, resolution_from_voxels
 from ..losses import AppearanceTV, DensityL1, DensityTV, Photometric, evaluate, reweight
 from ..metrics import mse_to_psnr
-from ..render.occupancy import OccupancyGrid, dense_points, dilate, occupied_bounds
+from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate, occupied_bounds
 from ..render.volume import RenderSettings, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.schedules import exponential_decay, log_linear_voxels, scale_steps
@@ -272,17 +272,11 @@ def grown_budgets(logs: dict, batch_rays: int, margin: float, density_budget: fl
     return density_budget, color_budget
 
 
-@eqx.filter_jit
-def _density(field, x):
-    """A field's density at points x, compiled once per field shape (not once per alpha-mask update)."""
-    return field.density(x)
-
-
 def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262144) -> OccupancyGrid:
     """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded."""
     reso = field.resolution
     pts = dense_points(field.aabb, reso).reshape(-1, 3)
-    sigma = jnp.concatenate([_density(field, pts[i:i + chunk]) for i in range(0, pts.shape[0], chunk)])
+    sigma = jnp.concatenate([density_at(field, pts[i:i + chunk]) for i in range(0, pts.shape[0], chunk)])
     alpha = 1.0 - jnp.exp(-sigma * step)
     mask = dilate(alpha.reshape(tuple(int(r) for r in reso)) >= threshold)
     return OccupancyGrid(mask=mask, aabb=field.aabb)

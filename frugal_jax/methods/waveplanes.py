@@ -31,7 +31,7 @@ from ..io.compressed import load_compressed, raw_bytes, save_compressed
 from ..losses import Photometric, SampleDensityL1, evaluate
 from ..losses.planes import PlaneTV, TimeL1, TimeSmoothness
 from ..metrics import mse_to_psnr, psnr, ssim
-from ..render.occupancy import OccupancyGrid, dense_points, dilate
+from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate
 from ..render.volume import RenderSettings, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh
@@ -200,13 +200,6 @@ def render_settings(cfg, scene: Scene, density_budget: float, color_budget: floa
                           weight_threshold=cfg.weight_threshold, background=background)
 
 
-@eqx.filter_jit
-def _density_at(field, x, t):
-    """A field's density at points x and times t (None: a static field), compiled once per field shape
-    (not once per occupancy update)."""
-    return field.density(x) if t is None else field.density(x, t)
-
-
 def occupancy_over_time(field, aabb, resolution: int, times, step: float, threshold: float,
                         chunk: int = 131072) -> OccupancyGrid:
     """Voxels where alpha = 1 - exp(-sigma step) reaches ``threshold`` at any of ``times`` (or, for a
@@ -219,7 +212,7 @@ def occupancy_over_time(field, aabb, resolution: int, times, step: float, thresh
         for i in range(0, pts.shape[0], chunk):
             x = pts[i:i + chunk]
             tt = None if t is None else jnp.full((x.shape[0],), t, jnp.float32)
-            parts.append(_density_at(field, x, tt))
+            parts.append(density_at(field, x, tt))
         sigma = jnp.maximum(sigma, jnp.concatenate(parts))
     alpha = 1.0 - jnp.exp(-sigma * step)
     return OccupancyGrid(mask=dilate(alpha.reshape(reso) >= threshold), aabb=jnp.asarray(aabb, jnp.float32))
@@ -254,7 +247,7 @@ class PlaneRun:
         self.optimizer = cfg.optimizer(field)
         self.state = init_state(field, self.optimizer, k_state)
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
-        self._refit = None  # ((step, refit settings), field): the "refit" static split made last
+        self._refit = None  # ((step, settings it reads), field): the "refit" static split made last
         self._moving = None  # (params, _moving_content of them): alpha over time is seconds of rendering
         self._refresh_settings()
 

@@ -46,6 +46,13 @@ def dense_points(aabb, reso):
     return jnp.stack(jnp.meshgrid(*axes, indexing="ij"), -1)
 
 
+@eqx.filter_jit
+def density_at(field, x, t=None):
+    """A field's density at points x (P, 3), at times t (P,) for a dynamic field (None: a static one);
+    jitted at module level, so the grid updates of a run compile it once per field shape."""
+    return field.density(x) if t is None else field.density(x, t)
+
+
 def dilate(mask, radius: int = 1):
     """Binary dilation by a (2r+1)^3 cube (TensoRF max-pools its alpha volume with kernel 3)."""
     k = 2 * radius + 1

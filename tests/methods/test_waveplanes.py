@@ -70,7 +70,7 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     assert isinstance(refit, MaskedDensity) and refit.dynamic is None
     np.testing.assert_array_equal(np.asarray(refit.removed.mask), np.asarray(masked.removed.mask))
     assert run.static_field("refit") is refit  # trained once per training step
-    run.cfg = dataclasses.replace(run.cfg, refit_steps=2, seed=run.cfg.seed + 1)  # and per setting it reads
+    run.cfg = dataclasses.replace(run.cfg, seed=run.cfg.seed + 1)  # and per setting it reads
     assert run.static_field("refit") is not refit
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
