@@ -149,25 +149,29 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
     return out
 
 
-def reference_refits(trained, exact) -> dict:
+def reference_refits(trained, exact, names=REFERENCES) -> dict:
     """{:data:`REFERENCES` name: field}: references for the refit split's scores, its space planes and decoder
     trained with the run's refit settings (``PlaneRun.refit``) on other choices of rays: those the weight
     test keeps, without the agreement with the other views (``weight test only``); then two that no split
     can know: the training rays whose pixel the exact scene shows free of moving content (``exact
     masks``: the best any choice of rays can do), and every training ray coloured by the exact static
     image (``clean images``: what lies behind the moving content is given too, so what fails is the
-    static field's own reconstruction error)."""
+    static field's own reconstruction error). ``names``: which of them to refit (all by default)."""
     train = np.asarray(trained.scene.train_ids)
     free = ~exact.meta["moving_mask"][train].reshape(-1)
     clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
-    cfg = trained.cfg
-    trained.cfg = dataclasses.replace(cfg, refit_agree_mse=None)
-    try:
-        weight_only = trained.refit(progress=True)
-    finally:
-        trained.cfg = cfg
-    return {REFERENCES[0]: weight_only, REFERENCES[1]: trained.refit(keep=free, progress=True),
-            REFERENCES[2]: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
+
+    def weight_only():
+        cfg = trained.cfg
+        trained.cfg = dataclasses.replace(cfg, refit_agree_mse=None)
+        try:
+            return trained.refit(progress=True)
+        finally:
+            trained.cfg = cfg
+
+    refits = {REFERENCES[0]: weight_only, REFERENCES[1]: lambda: trained.refit(keep=free, progress=True),
+              REFERENCES[2]: lambda: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
+    return {name: refits[name]() for name in names}
 
 
 def split_row(still, full, gt_static, gt, mask, seen, depths, per_object, reference) -> dict:

@@ -76,6 +76,37 @@ def moving_left(static_render, full_render, static_gt, full_gt, moving_mask) -> 
     return np.asarray(moving_mask, bool) & _closer(f, fg, sg) & ~_closer(s, sg, fg)
 
 
+#: Edges of the contrast bins of :func:`absent_by_contrast` (RGB distance between the exact image and
+#: the exact static image at a pixel).
+CONTRAST_EDGES = (0.0, 0.1, 0.2, 0.3, 0.5)
+
+
+def absent_by_contrast(static_render, full_render, static_gt, full_gt, moving_mask, edges=CONTRAST_EDGES) -> dict:
+    """The colour test of :func:`static_split_scores` grouped by how far apart its two answers are.
+
+    Where the moving object has nearly the colour of what lies behind it, a static render a little off
+    (a blurred checker edge, say) can land nearer the object without showing any of it. Binning the
+    pixels by that contrast, ``|full_gt - static_gt|``, separates such pixels from those where only a
+    render that shows the object can fail: with contrast ``c``, a render within ``c / 2`` of the static
+    colour always passes.
+
+    Returns:
+        ``{lo: {"absent": share, "pixels": n}}`` over the masked pixels where the full render shows the
+        object (as ``moving_absent_where_rendered``) whose contrast lies in ``[lo, next edge)``, the last
+        bin open; ``absent`` is None for an empty bin.
+    """
+    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
+    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    shown = np.asarray(moving_mask, bool) & _closer(f, fg, sg)
+    contrast = np.sqrt(np.sum((fg - sg) ** 2, -1))
+    absent = _closer(s, sg, fg)
+    out = {}
+    for lo, hi in zip(edges, (*edges[1:], np.inf)):
+        group = shown & (contrast >= lo) & (contrast < hi)
+        out[float(lo)] = {"absent": float(absent[group].mean()) if group.any() else None, "pixels": int(group.sum())}
+    return out
+
+
 def opaque_depth(depth, opacity, far: float):
     """Where a ray ends, a miss counting as ``far``: ``depth * opacity + (1 - opacity) * far`` for a
     render's expected termination distance and opacity; exact depths (0 where the ray misses) take
