@@ -5,8 +5,8 @@ The colour test of ``bench_static_split.py`` counts a moving-object pixel as abs
 render is nearer the exact static image than the exact image. Where the object has nearly the colour
 of what lies behind it, a static render that is a little off fails without showing the object. This
 script bins those pixels by that contrast (:func:`frugal_jax.metrics.split.absent_by_contrast`): in the
-high bins only a render that shows the object can fail (a render within half the contrast of the
-static colour always passes).
+high bins a render fails only when it is far off the static colour (a render within half the contrast
+of the static colour always passes).
 
 It scores the 20 test views of the bench's 2000-step HP run (trained by ``bench_static_split.py``,
 which must have run first) with the ``refit`` split and the two refits on exact data of

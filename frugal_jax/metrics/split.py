@@ -86,9 +86,9 @@ def absent_by_contrast(static_render, full_render, static_gt, full_gt, moving_ma
 
     Where the moving object has nearly the colour of what lies behind it, a static render a little off
     (a blurred checker edge, say) can land nearer the object without showing any of it. Binning the
-    pixels by that contrast, ``|full_gt - static_gt|``, separates such pixels from those where only a
-    render that shows the object can fail: with contrast ``c``, a render within ``c / 2`` of the static
-    colour always passes.
+    pixels by that contrast, ``|full_gt - static_gt|``, separates such pixels from those where a render
+    fails only when it is far off: with contrast ``c``, a render within ``c / 2`` of the static colour
+    always passes.
 
     Returns:
         ``{lo: {"absent": share, "pixels": n}}`` over the masked pixels where the full render shows the
