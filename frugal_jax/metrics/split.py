@@ -12,7 +12,8 @@ surface rather than on the object.
 
 Both also count how well the field reconstructs what lies behind. :func:`own_reference_scores` takes
 that out: it scores the static render against the field's own render of each pixel at times when no
-moving object covers it.
+moving object covers it. :func:`absent_by_contrast` groups the colour test by how far the object's colour
+is from what lies behind it, where a small error of the static render can or cannot flip the test.
 """
 
 from __future__ import annotations
