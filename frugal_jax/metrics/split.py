@@ -26,6 +26,17 @@ def _closer(a, b, c) -> np.ndarray:
     return np.sum((a - b) ** 2, -1) < np.sum((a - c) ** 2, -1)
 
 
+def _float64(*arrays) -> tuple:
+    """The arrays as float64 NumPy arrays."""
+    return tuple(np.asarray(a, np.float64) for a in arrays)
+
+
+def _shown(full_render, static_gt, full_gt, moving_mask) -> np.ndarray:
+    """(..., H, W) bool: masked pixels where the full render shows the moving object (it is closer to
+    ``full_gt`` than to ``static_gt``)."""
+    return np.asarray(moving_mask, bool) & _closer(full_render, full_gt, static_gt)
+
+
 def pooled_masked_psnr(pred, gt, mask) -> float:
     """PSNR of the squared error pooled over every masked pixel (and channel) of every view."""
     mse = float(np.mean(((pred - gt) ** 2)[mask]))
@@ -49,8 +60,7 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
         there to remove), ``moving_absent_where_rendered`` (``moving_absent`` over those pixels only)
         and ``moving_fraction`` (masked share of the pixels).
     """
-    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
-    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    s, f, sg, fg = _float64(static_render, full_render, static_gt, full_gt)
     m = np.asarray(moving_mask, bool)
     out = {"moving_fraction": float(m.mean())}
     out["still_psnr"] = pooled_masked_psnr(s, f, ~m) if (~m).any() else None
@@ -58,7 +68,7 @@ def static_split_scores(static_render, full_render, static_gt, full_gt, moving_m
         out["moving_psnr_static_gt"] = pooled_masked_psnr(s, sg, m)
         out["moving_psnr_full_gt"] = pooled_masked_psnr(s, fg, m)
         closer = _closer(s, sg, fg)
-        rendered = m & _closer(f, fg, sg)
+        rendered = _shown(f, sg, fg, m)
         out["moving_absent"] = float(closer[m].mean())
         out["moving_rendered"] = float(rendered.sum() / m.sum())
         out["moving_absent_where_rendered"] = float(closer[rendered].mean()) if rendered.any() else None
@@ -72,9 +82,8 @@ def moving_left(static_render, full_render, static_gt, full_gt, moving_mask) -> 
     """(..., H, W) bool: the masked pixels that :func:`static_split_scores`' colour test counts as failed,
     where the full render shows the moving object (it is closer to ``full_gt`` than to ``static_gt``)
     and the static render is not closer to ``static_gt`` than to ``full_gt``."""
-    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
-    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
-    return np.asarray(moving_mask, bool) & _closer(f, fg, sg) & ~_closer(s, sg, fg)
+    s, f, sg, fg = _float64(static_render, full_render, static_gt, full_gt)
+    return _shown(f, sg, fg, moving_mask) & ~_closer(s, sg, fg)
 
 
 #: Edges of the contrast bins of :func:`absent_by_contrast` (RGB distance between the exact image and
@@ -96,9 +105,8 @@ def absent_by_contrast(static_render, full_render, static_gt, full_gt, moving_ma
         object (as ``moving_absent_where_rendered``) whose contrast lies in ``[lo, next edge)``, the last
         bin open; ``absent`` is None for an empty bin.
     """
-    s, f = np.asarray(static_render, np.float64), np.asarray(full_render, np.float64)
-    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
-    shown = np.asarray(moving_mask, bool) & _closer(f, fg, sg)
+    s, f, sg, fg = _float64(static_render, full_render, static_gt, full_gt)
+    shown = _shown(f, sg, fg, moving_mask)
     contrast = np.sqrt(np.sum((fg - sg) ** 2, -1))
     absent = _closer(s, sg, fg)
     out = {}
@@ -112,7 +120,7 @@ def opaque_depth(depth, opacity, far: float):
     """Where a ray ends, a miss counting as ``far``: ``depth * opacity + (1 - opacity) * far`` for a
     render's expected termination distance and opacity; exact depths (0 where the ray misses) take
     ``opacity = depth > 0``."""
-    depth, opacity = np.asarray(depth, np.float64), np.asarray(opacity, np.float64)
+    depth, opacity = _float64(depth, opacity)
     return depth * opacity + (1.0 - opacity) * far
 
 
@@ -125,8 +133,7 @@ def depth_absent(static_depth, full_depth, static_gt_depth, full_gt_depth, movin
         ``depth_absent_where_rendered`` (share of those whose static render ends nearer the exact
         depth without the objects), None where no pixel qualifies.
     """
-    s, f = np.asarray(static_depth, np.float64), np.asarray(full_depth, np.float64)
-    sg, fg = np.asarray(static_gt_depth, np.float64), np.asarray(full_gt_depth, np.float64)
+    s, f, sg, fg = _float64(static_depth, full_depth, static_gt_depth, full_gt_depth)
     m = np.asarray(moving_mask, bool)
     rendered = m & (np.abs(f - fg) < np.abs(f - sg))
     absent = np.abs(s - sg) < np.abs(s - fg)
@@ -151,11 +158,10 @@ def own_reference_scores(static_render, full_render, reference, static_gt, full_
         ``static_gt`` than to ``full_gt``: how often the field itself shows the static content there);
         None where no pixel qualifies.
     """
-    s, f, r = (np.asarray(a, np.float64) for a in (static_render, full_render, reference))
-    sg, fg = np.asarray(static_gt, np.float64), np.asarray(full_gt, np.float64)
+    s, f, r, sg, fg = _float64(static_render, full_render, reference, static_gt, full_gt)
     m = np.asarray(moving_mask, bool)
     seen = np.ones_like(m) if seen is None else np.asarray(seen, bool)
-    shown = m & _closer(f, fg, sg)
+    shown = _shown(f, sg, fg, m)
     has = shown & np.isfinite(r).all(-1)
     return {"with_reference": float(has.sum() / shown.sum()) if shown.any() else None,
             "absent_own": float(_closer(s, r, f)[has].mean()) if has.any() else None,
