@@ -55,19 +55,21 @@ def alpha_over_time(field, resolution: int = 96, times: int = 16, chunk: int = 6
     aabb = jnp.asarray(field.aabb)
     step = float((aabb[1] - aabb[0]).max()) / (resolution - 1)
     pts = np.asarray(dense_points(aabb, (resolution,) * 3), np.float32).reshape(-1, 3)
-
-    @jax.jit
-    def alpha(x, t):
-        return density_alpha(field.density(x, jnp.full(x.shape[0], t, x.dtype)), step)
-
     out = np.empty((times, len(pts)), np.float32)
     for k, t in enumerate(np.linspace(0.0, 1.0, times)):
         for i in range(0, len(pts), chunk):
             x = np.zeros((chunk, 3), np.float32)  # one compiled shape for every chunk
             n = len(pts[i:i + chunk])
             x[:n] = pts[i:i + chunk]
-            out[k, i:i + n] = np.asarray(alpha(jnp.asarray(x), float(t)))[:n]
+            out[k, i:i + n] = np.asarray(_alpha_at(field, jnp.asarray(x), jnp.float32(t), jnp.float32(step)))[:n]
     return out.reshape(times, resolution, resolution, resolution)
+
+
+@eqx.filter_jit
+def _alpha_at(field, x, t, step):
+    """Alpha of one grid spacing ``step`` at points ``x`` (P, 3) and time ``t``: compiled once per field
+    structure and chunk shape, so every call of :func:`alpha_over_time` on such a field reuses it."""
+    return density_alpha(field.density(x, jnp.full(x.shape[0], t, x.dtype)), step)
 
 
 def fill_slice_holes(mask: np.ndarray) -> np.ndarray:
