@@ -99,6 +99,7 @@ class WavePlanesConfig:
     refit_agree_mse: float | None = AGREE_MSE  # None: no ray the weight test drops is kept again
     refit_agree_tol: float = AGREE_TOL
     refit_agree_rounds: int = AGREE_ROUNDS
+    refit_plane_tv: float | None = None  # None: the run's plane_tv
     eval_chunk: int = 4096
     seed: int = 0
     devices: int = 1  # data parallelism: every step's rays split over this many devices (frugal_jax.train.sharding)
@@ -248,7 +249,7 @@ class PlaneRun:
         self.state = init_state(field, self.optimizer, k_state)
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
         self._refit = None  # ((step, settings it reads), field): the "refit" static split made last
-        self._moving = None  # (params, _moving_content of them): alpha over time is seconds of rendering
+        self._moving = None  # (params, moving_content of them): alpha over time is seconds of rendering
         self._refresh_settings()
 
     @property
@@ -342,17 +343,19 @@ class PlaneRun:
         self._require_dynamic(split)
         if split == "refit":
             return self.refitted_static()
-        full, median, alpha, moving = self._moving_content()
+        full, median, alpha, moving = self.moving_content()
         return MaskedDensity.from_voxels(median, moving, dynamic=full, away=time_away(alpha, moving))
 
     def _require_dynamic(self, split: str) -> None:
         if not self.dynamic:
             raise ValueError(f"the {split!r} static split needs a dynamic run: a static scene has no moving content")
 
-    def _moving_content(self):
+    def moving_content(self):
         """The renderable full field, its temporal-median part, alpha over time and the voxels of its
         moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits
         and kept until the parameters change."""
+        if not self.dynamic:
+            raise ValueError("a static run has no moving content: it needs a dynamic scene")
         params = self.state.params
         if self._moving is None or self._moving[0] is not params:
             full = planes_of(params)
@@ -370,19 +373,22 @@ class PlaneRun:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
 
-    def refit(self, rays: dict | None = None, keep=None, progress: bool = False):
-        """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part without its moving
-        voxels, with the config's ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default
-        the training rays), those ``keep`` selects if given (one bool per ray), else those that see only still
-        content (:func:`~frugal_jax.methods.static_refit.still_rays`: the weight test, then, on the training
-        rays, whose images are known, the agreement with the other views). Not kept: :meth:`refitted_static`
-        keeps the refit split."""
+    def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False):
+        """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part (or of ``static``, a
+        plane field constant in time over the same box) without its moving voxels, with the config's
+        ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default the training rays), those
+        ``keep`` selects if given (one bool per ray), else those that see only still content
+        (:func:`~frugal_jax.methods.static_refit.still_rays`: the weight test, then, on the training rays,
+        whose images are known, the agreement with the other views). Not kept: :meth:`refitted_static` keeps
+        the refit split."""
         self._require_dynamic("refit")
         cfg = self.cfg
-        full, median, _, moving = self._moving_content()
+        full, median, _, moving = self.moving_content()
+        median = median if static is None else static
+        plane_tv = cfg.plane_tv if cfg.refit_plane_tv is None else cfg.refit_plane_tv
         layout = ImageRays.of(self.scene, self.scene.train_ids) if rays is None else None
         field, _ = refit_static(median, full, moving, self.grid, self.rays if rays is None else rays, self.settings,
-                                batch_rays=cfg.batch_rays, plane_tv=cfg.plane_tv, chunk=cfg.eval_chunk,
+                                batch_rays=cfg.batch_rays, plane_tv=plane_tv, chunk=cfg.eval_chunk,
                                 steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight, layout=layout,
                                 agree_mse=cfg.refit_agree_mse, agree_tol=cfg.refit_agree_tol,
                                 agree_rounds=cfg.refit_agree_rounds, keep=keep,

@@ -13,6 +13,7 @@ from frugal_jax.data.synthetic import make_dynamic_rig
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
+from frugal_jax.losses.planes import total_plane_tv
 from frugal_jax.metrics.split import depth_absent, moving_left, opaque_depth, own_reference_scores, static_split_scores
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
@@ -63,7 +64,7 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     masked = run.static_field("masked")  # the median planes without the moving voxels
     assert isinstance(masked, MaskedDensity) and masked.removed.mask.shape == (96, 96, 96)
     assert masked.away.shape == (96, 96, 96) and masked.dynamic.dynamic  # the full field around the mask
-    assert run._moving_content() is run._moving_content()  # alpha over time: once per set of parameters
+    assert run.moving_content() is run.moving_content()  # alpha over time: once per set of parameters
     assert np.isfinite(run.render_view(v, field=masked)["rgb"]).all()
     run.cfg = dataclasses.replace(run.cfg, refit_steps=2)  # the same voxels, the space planes trained again
     refit = run.static_field("refit")
@@ -75,6 +76,9 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
+    run.cfg = dataclasses.replace(run.cfg, refit_plane_tv=1e4)  # the refit's own TV weight, from a given start
+    smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1])
+    assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
     assert np.isfinite(run.render_view(v, field=refit)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
@@ -121,6 +125,8 @@ def test_kplanes_and_static_scenes(scene_dir, tmp_path):
     for split in ("masked", "refit"):
         with pytest.raises(ValueError, match="needs a dynamic run"):
             still.static_field(split)
+    with pytest.raises(ValueError, match="no moving content"):
+        still.moving_content()
 
 
 def test_waveplanes_trains_on_multiview_video(tmp_path):
