@@ -149,6 +149,19 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
     return out
 
 
+def finished_run(argv, doc: str, name: str):
+    """For a script that scores one of this bench's runs: its ``--out`` folder (parsed from ``argv``, described
+    by ``doc``) and the run ``name`` there with the exact scene (:func:`bench_dynamic.open_with_exact_scene`).
+    Refuses with a clear message when the bench has not finished that run."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="experiments/results/static_split")
+    root = Path(p.parse_args(argv).out)
+    run = root / "runs" / name
+    if not (run / "metrics.json").is_file():
+        raise SystemExit(f"{run}: no finished run; train it first with experiments/bench_static_split.py")
+    return (root, *open_with_exact_scene(run))
+
+
 def reference_refits(trained, exact, names=REFERENCES) -> dict:
     """{:data:`REFERENCES` name: field}: references for the refit split's scores, its space planes and decoder
     trained with the run's refit settings (``PlaneRun.refit``) on other choices of rays: those the weight

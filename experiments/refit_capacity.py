@@ -24,16 +24,13 @@ Writes ``<out>/refit_capacity.md`` (about 55 minutes on 2 cores: six refits).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
-from pathlib import Path
 
 import equinox as eqx
 import numpy as np
 
-from bench_dynamic import open_with_exact_scene
-from bench_static_split import frames_seeing, object_masks
+from bench_static_split import finished_run, frames_seeing, object_masks
 
 RUN = "dynamic-hp-2000"
 BOX = "spinning_box"
@@ -78,14 +75,7 @@ def main(argv=None) -> None:
     from frugal_jax.metrics.split import (absent_by_contrast, depth_absent, opaque_depth, pooled_masked_psnr,
                                           static_split_scores)
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="experiments/results/static_split")
-    args = p.parse_args(argv)
-    root = Path(args.out)
-    run = root / "runs" / RUN
-    if not (run / "metrics.json").is_file():
-        raise SystemExit(f"{run}: no finished run; train it first with experiments/bench_static_split.py")
-    trained, exact = open_with_exact_scene(run)
+    root, trained, exact = finished_run(argv, __doc__, RUN)
     ids, far = trained.scene.test_ids, exact.far
     gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
     gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))

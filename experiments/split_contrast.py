@@ -22,13 +22,9 @@ Writes ``<out>/split_contrast.md`` (about 30 minutes on 2 cores: three refits).
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import numpy as np
 
-from bench_dynamic import open_with_exact_scene
-from bench_static_split import REFERENCES, frames_seeing, object_masks, reference_refits
+from bench_static_split import REFERENCES, finished_run, frames_seeing, object_masks, reference_refits
 
 RUN = "dynamic-hp-2000"
 SPLITS = ("refit", REFERENCES[1], REFERENCES[2])
@@ -41,14 +37,7 @@ def _cell(b: dict) -> str:
 def main(argv=None) -> None:
     from frugal_jax.metrics.split import absent_by_contrast
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="experiments/results/static_split")
-    args = p.parse_args(argv)
-    root = Path(args.out)
-    run = root / "runs" / RUN
-    if not (run / "metrics.json").is_file():
-        raise SystemExit(f"{run}: no finished run; train it first with experiments/bench_static_split.py")
-    trained, exact = open_with_exact_scene(run)
+    root, trained, exact = finished_run(argv, __doc__, RUN)
     ids = trained.scene.test_ids
     gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
     counted = mask & (frames_seeing(exact, ids, trained.scene.train_ids, mask) > 0)
