@@ -384,6 +384,9 @@ class PlaneRun:
         self._require_dynamic("refit")
         cfg = self.cfg
         full, median, _, moving = self.moving_content()
+        if static is not None and not np.allclose(np.asarray(static.aabb), np.asarray(median.aabb)):
+            raise ValueError(f"the refit's start field spans {np.asarray(static.aabb).tolist()}, the run's box is "
+                             f"{np.asarray(median.aabb).tolist()}: its moving voxels would land elsewhere")
         median = median if static is None else static
         plane_tv = cfg.plane_tv if cfg.refit_plane_tv is None else cfg.refit_plane_tv
         layout = ImageRays.of(self.scene, self.scene.train_ids) if rays is None else None

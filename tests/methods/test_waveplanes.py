@@ -3,6 +3,7 @@
 import dataclasses
 import json
 
+import equinox as eqx
 import jax
 import numpy as np
 import pytest
@@ -79,6 +80,9 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     run.cfg = dataclasses.replace(run.cfg, refit_plane_tv=1e4)  # the refit's own TV weight, from a given start
     smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1])
     assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
+    elsewhere = eqx.tree_at(lambda f: f.aabb, run.moving_content()[1], run.moving_content()[1].aabb + 1.0)
+    with pytest.raises(ValueError, match="start field spans"):
+        run.refit(static=elsewhere)
     assert np.isfinite(run.render_view(v, field=refit)["rgb"]).all()
     # the paper's split zeroes every space-time coefficient: the identity planes, a WavePlanes again
     zeroed = run.static_field("identity")
