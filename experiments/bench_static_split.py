@@ -49,7 +49,6 @@ Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/s
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -149,6 +148,16 @@ def object_free_reference(trained, exact, ids, times: int = 16) -> np.ndarray:
     return out
 
 
+def view_renders(trained, ids, far: float, field=None) -> tuple[np.ndarray, np.ndarray]:
+    """The views ``ids`` of ``trained`` rendered with ``field`` (default its own): colours clipped to [0, 1]
+    (N, H, W, 3) and where the rays end, a miss counting as ``far`` (N, H, W)."""
+    from frugal_jax.metrics.split import opaque_depth
+
+    outs = [trained.render_view(int(v), field=field) for v in ids]
+    return (np.clip(np.stack([o["rgb"] for o in outs]), 0, 1),
+            np.stack([opaque_depth(o["depth"], o["opacity"], far) for o in outs]))
+
+
 def finished_run(argv, doc: str, name: str):
     """For a script that scores one of this bench's runs: its ``--out`` folder (parsed from ``argv``, described
     by ``doc``) and the run ``name`` there with the exact scene (:func:`bench_dynamic.open_with_exact_scene`).
@@ -173,16 +182,8 @@ def reference_refits(trained, exact, names=REFERENCES) -> dict:
     train = np.asarray(trained.scene.train_ids)
     free = ~exact.meta["moving_mask"][train].reshape(-1)
     clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
-
-    def weight_only():
-        cfg = trained.cfg
-        trained.cfg = dataclasses.replace(cfg, refit_agree_mse=None)
-        try:
-            return trained.refit(progress=True)
-        finally:
-            trained.cfg = cfg
-
-    refits = {REFERENCES[0]: weight_only, REFERENCES[1]: lambda: trained.refit(keep=free, progress=True),
+    refits = {REFERENCES[0]: lambda: trained.refit(progress=True, refit_agree_mse=None),
+              REFERENCES[1]: lambda: trained.refit(keep=free, progress=True),
               REFERENCES[2]: lambda: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
     return {name: refits[name]() for name in names}
 
@@ -252,9 +253,7 @@ def score_run(run: Path, splits, references: bool = False) -> tuple[list[dict], 
     reference = object_free_reference(trained, exact, ids)
 
     def render(field=None):
-        outs = [trained.render_view(int(v), field=field) for v in ids]
-        return (np.clip(np.stack([o["rgb"] for o in outs]), 0, 1),
-                np.stack([opaque_depth(o["depth"], o["opacity"], far) for o in outs]))
+        return view_renders(trained, ids, far, field)
 
     full, full_depth = render()
     psnr_full = float(np.mean([psnr(f, g) for f, g in zip(full, gt)]))

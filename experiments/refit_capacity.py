@@ -24,13 +24,12 @@ Writes ``<out>/refit_capacity.md`` (about 55 minutes on 2 cores: six refits).
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import equinox as eqx
 import numpy as np
 
-from bench_static_split import finished_run, frames_seeing, object_masks
+from bench_static_split import finished_run, frames_seeing, object_masks, view_renders
 
 RUN = "dynamic-hp-2000"
 BOX = "spinning_box"
@@ -61,14 +60,10 @@ VARIANTS = (("exact masks", "none"), ("exact masks", "planes x2"), ("exact masks
 
 def refitted(trained, rays: str, change: str, free):
     """The refit of ``trained`` on the ``rays`` with the ``change`` (:data:`VARIANTS`) and its plane TV weight."""
-    cfg = trained.cfg
-    tv = cfg.plane_tv * (float(change.rsplit("x", 1)[1]) if change.startswith("plane TV") else 1.0)
+    tv = trained.cfg.plane_tv * (float(change.rsplit("x", 1)[1]) if change.startswith("plane TV") else 1.0)
     static = space_resampled(trained.moving_content()[1], 2) if change == "planes x2" else None
-    trained.cfg = dataclasses.replace(cfg, refit_plane_tv=tv)
-    try:
-        return trained.refit(keep=free if rays == "exact masks" else None, static=static, progress=True), tv
-    finally:
-        trained.cfg = cfg
+    return trained.refit(keep=free if rays == "exact masks" else None, static=static, progress=True,
+                         refit_plane_tv=tv), tv
 
 
 def main(argv=None) -> None:
@@ -84,9 +79,7 @@ def main(argv=None) -> None:
     free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
 
     def render(field=None):
-        outs = [trained.render_view(int(v), field=field) for v in ids]
-        return (np.clip(np.stack([o["rgb"] for o in outs]), 0, 1),
-                np.stack([opaque_depth(o["depth"], o["opacity"], far) for o in outs]))
+        return view_renders(trained, ids, far, field)
 
     full, full_depth = render()
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench_static_split import REFERENCES, finished_run, frames_seeing, object_masks, reference_refits
+from bench_static_split import REFERENCES, finished_run, frames_seeing, object_masks, reference_refits, view_renders
 
 RUN = "dynamic-hp-2000"
 SPLITS = ("refit", REFERENCES[1], REFERENCES[2])
@@ -44,7 +44,7 @@ def main(argv=None) -> None:
     groups = {"all": counted, **{label: counted & m for label, m in object_masks(exact, ids).items()}}
 
     def render(field=None):
-        return np.clip(np.stack([trained.render_view(int(v), field=field)["rgb"] for v in ids]), 0, 1)
+        return view_renders(trained, ids, exact.far, field)[0]
 
     full = render()
     trained.refitted_static(progress=True)

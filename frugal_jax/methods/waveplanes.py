@@ -373,16 +373,17 @@ class PlaneRun:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
 
-    def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False):
+    def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False, **changes):
         """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part (or of ``static``, a
         plane field constant in time over the same box) without its moving voxels, with the config's
         ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default the training rays), those
         ``keep`` selects if given (one bool per ray), else those that see only still content
         (:func:`~frugal_jax.methods.static_refit.still_rays`: the weight test, then, on the training rays,
-        whose images are known, the agreement with the other views). Not kept: :meth:`refitted_static` keeps
-        the refit split."""
+        whose images are known, the agreement with the other views). ``changes``: config settings for this
+        refit only (e.g. ``refit_plane_tv=1e-3``); the run's config stays as it is. Not kept:
+        :meth:`refitted_static` keeps the refit split."""
         self._require_dynamic("refit")
-        cfg = self.cfg
+        cfg = dataclasses.replace(self.cfg, **changes)
         full, median, _, moving = self.moving_content()
         if static is not None and not np.allclose(np.asarray(static.aabb), np.asarray(median.aabb)):
             raise ValueError(f"the refit's start field spans {np.asarray(static.aabb).tolist()}, the run's box is "

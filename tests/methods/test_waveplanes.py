@@ -77,9 +77,10 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
-    run.cfg = dataclasses.replace(run.cfg, refit_plane_tv=1e4)  # the refit's own TV weight, from a given start
-    smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1])
+    smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1],
+                       refit_plane_tv=1e4)  # the refit's own TV weight, from a given start, for this refit only
     assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
+    assert run.cfg.refit_plane_tv is None
     elsewhere = eqx.tree_at(lambda f: f.aabb, run.moving_content()[1], run.moving_content()[1].aabb + 1.0)
     with pytest.raises(ValueError, match="start field spans"):
         run.refit(static=elsewhere)
