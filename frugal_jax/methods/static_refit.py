@@ -12,9 +12,13 @@ static field must reproduce its colour. The full field blurs its moving content 
 test also drops rays that show only still content. Where the rays are whole training images
 (:class:`~.view_agreement.ImageRays`), :func:`still_rays` keeps such a ray again when its colour
 agrees with the other images that see the point where the static field's ray ends
-(:func:`~.view_agreement.agreeing_rays`). Starting from the masked median field,
-:func:`refit_static` trains the space planes and the decoder on the kept rays, with the moving
-voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
+(:func:`~.view_agreement.agreeing_rays`). A pixel on the outline of moving content mixes it with what
+lies behind, and the full field's outline is off by a pixel or so: the weight test keeps some such
+rays, and a few hundred of them, on the slab where the spinning box stands, cost the refit two
+points of the colour test on the built-in scene. The outline test (:func:`outline_mismatch`) drops
+the kept rays next to a dropped one whose colour the full field does not reproduce. Starting from
+the masked median field, :func:`refit_static` trains the space planes and the decoder on the kept
+rays, with the moving voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
 The rays through the moving voxels at the times the content is elsewhere are among them: they
 supervise what lies behind it.
 """
@@ -61,7 +65,7 @@ def weight_in_voxels(field, grid: OccupancyGrid | None, rays: dict, settings: Re
 def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
                chunk: int, *, max_weight: float = REFIT_MAX_WEIGHT, layout: ImageRays | None = None,
                agree_mse: float | None = AGREE_MSE, agree_tol: float = AGREE_TOL,
-               agree_rounds: int = AGREE_ROUNDS) -> np.ndarray:
+               agree_rounds: int = AGREE_ROUNDS, outline_mse: float | None = None) -> np.ndarray:
     """(M,) bool: the ``rays`` (origins, directions, rgb, times) that see only still content (module docs).
 
     The weight test keeps the rays that put at most ``max_weight`` of their weight in ``static.removed``
@@ -70,15 +74,29 @@ def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: di
     see the point at which ``static``'s ray ends (:func:`.view_agreement.agreeing_rays`, ``agree_tol``
     in spacings of the removed voxels' grid), the views being the kept rays that end in ``full``. Each
     of ``agree_rounds`` rounds judges every dropped ray again, with the rays kept by the last round
-    among the views. ``agree_mse=None`` turns the agreement off."""
+    among the views. ``agree_mse=None`` turns the agreement off. Then, with ``outline_mse``, the outline
+    test (:func:`outline_mismatch`) drops the kept rays next to a dropped one whose colour ``full`` does
+    not reproduce within that MSE."""
     if agree_rounds < 1:
         raise ValueError(f"agree_rounds must be at least 1, got {agree_rounds}")
     if layout is not None and len(rays["rgb"]) != layout.n_rays:
         raise ValueError(f"the layout describes {layout.n_rays} rays, the ray table has {len(rays['rgb'])}")
     full_out = weight_in_voxels(full, grid, rays, settings, static.removed, chunk)
-    weighed = full_out["weight"] <= max_weight
-    if layout is None or agree_mse is None or weighed.all():
-        return weighed
+    keep = full_out["weight"] <= max_weight
+    if layout is None or keep.all():
+        return keep
+    if agree_mse is not None:
+        keep = agreed_again(keep, full_out, static, grid, rays, settings, chunk, layout, agree_mse, agree_tol,
+                            agree_rounds)
+    if outline_mse is not None:
+        keep &= ~outline_mismatch(full, grid, rays, settings, chunk, keep, layout, outline_mse)
+    return keep
+
+
+def agreed_again(weighed, full_out: dict, static: MaskedDensity, grid, rays: dict, settings: RenderSettings,
+                 chunk: int, layout: ImageRays, agree_mse: float, agree_tol: float, agree_rounds: int) -> np.ndarray:
+    """``weighed`` (the weight test's verdict, (M,) bool) with the dropped rays that agree with the other views
+    kept again (:func:`still_rays`' agreement; ``full_out``: :func:`weight_in_voxels` of the full field)."""
     dropped = np.flatnonzero(~weighed)
     o, d = (np.asarray(rays[k])[dropped] for k in ("origins", "directions"))
     out = render_image_rays(static, grid, o, d, settings, chunk, np.asarray(rays["times"])[dropped])
@@ -93,6 +111,23 @@ def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: di
         keep = weighed.copy()
         keep[candidates[agree]] = True
     return keep
+
+
+def outline_mismatch(full, grid, rays: dict, settings: RenderSettings, chunk: int, keep, layout: ImageRays,
+                     max_mse: float) -> np.ndarray:
+    """(M,) bool: the ``keep`` rays next to a dropped one in their image (:meth:`.ImageRays.next_to`) whose colour
+    ``full``, rendered at their times, misses by more than ``max_mse`` (mean squared over the channels).
+
+    At the outline of moving content a pixel mixes it with what lies behind, and the full field's outline is
+    off by a pixel or so: such a ray can put no weight in the moving voxels and still show some of the moving
+    content. The full field, which renders no moving content along it, then misses its colour."""
+    edge = np.flatnonzero(keep & layout.next_to(~keep))
+    mismatch = np.zeros(len(keep), bool)
+    if len(edge):
+        o, d, t, rgb = (np.asarray(rays[k])[edge] for k in ("origins", "directions", "times", "rgb"))
+        out = render_image_rays(full, grid, o, d, settings, chunk, t)
+        mismatch[edge] = np.mean((np.clip(out["rgb"], 0.0, 1.0) - rgb) ** 2, axis=-1) > max_mse
+    return mismatch
 
 
 def space_labels(field: MaskedDensity):
@@ -125,15 +160,13 @@ def refit_loss(params: MaskedDensity, key, grid, rays: dict, settings: RenderSet
 
 def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
                  *, batch_rays: int, plane_tv: float, chunk: int, steps: int = REFIT_STEPS, lr: float = REFIT_LR,
-                 max_weight: float = REFIT_MAX_WEIGHT, layout: ImageRays | None = None,
-                 agree_mse: float | None = AGREE_MSE, agree_tol: float = AGREE_TOL, agree_rounds: int = AGREE_ROUNDS,
-                 keep=None,
-                 budget_margin: float = 1.3, seed: int = 0, progress: bool = True) -> tuple[MaskedDensity, dict]:
+                 max_weight: float = REFIT_MAX_WEIGHT, keep=None, budget_margin: float = 1.3, seed: int = 0,
+                 progress: bool = True) -> tuple[MaskedDensity, dict]:
     """``static`` (a plane field constant in time, e.g. the temporal median of ``full``'s planes) without the
     (N, N, N) bool voxels ``removed``, its space planes and decoder trained for ``steps`` on the ``rays``
-    (origins, directions, rgb, times) that see only still content (:func:`still_rays` with ``max_weight``
-    and the ``layout`` and ``agree_*`` settings); or, given ``keep`` ((M,) bool, one per ray: e.g. masks of
-    the moving content from elsewhere), on those rays (``full`` and the selection settings are then unused).
+    (origins, directions, rgb, times) that ``keep`` selects ((M,) bool, one per ray: :func:`still_rays` of
+    whole training images, or masks of the moving content from elsewhere); without ``keep``, on those the
+    weight test keeps (:func:`still_rays` with ``max_weight`` and no layout; ``full`` is unused otherwise).
 
     Returns the refitted :class:`~frugal_jax.fields.moving.MaskedDensity` and a dict with ``kept_rays``
     (the share of rays trained on) and ``rgb`` (the MSE of the last step's batch)."""
@@ -144,8 +177,7 @@ def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, 
         raise ValueError("refit_static starts from a static part: its space-time planes must be constant in time")
     masked = MaskedDensity.from_voxels(static, removed)
     if keep is None:
-        keep = still_rays(full, masked, grid, rays, settings, chunk, max_weight=max_weight, layout=layout,
-                          agree_mse=agree_mse, agree_tol=agree_tol, agree_rounds=agree_rounds)
+        keep = still_rays(full, masked, grid, rays, settings, chunk, max_weight=max_weight)
         if not keep.any():
             raise ValueError(f"no training ray puts at most {max_weight} of its weight outside the moving content")
     else:
@@ -160,10 +192,11 @@ def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, 
     state = init_state(masked, optimizer, jax.random.PRNGKey(seed))
     step = make_train_step(refit_loss, optimizer)
     budgets = (settings.density_budget, settings.color_budget)
+    tv = jnp.asarray(plane_tv, jnp.float32)  # an array, not a static float: one compiled step serves every weight
     logs = {}
     for _ in tqdm(range(steps), disable=not progress, desc="static refit", dynamic_ncols=True):
         s = dataclasses.replace(settings, density_budget=budgets[0], color_budget=budgets[1])
-        state, logs = step(state, grid, kept, s, batch_rays, plane_tv)
+        state, logs = step(state, grid, kept, s, batch_rays, tv)
         logs = {k: float(v) for k, v in logs.items()}
         budgets = grown_budgets(logs, batch_rays, budget_margin, *budgets)
     return state.params, {"kept_rays": float(keep.mean()), "rgb": logs["rgb"]}

@@ -47,6 +47,21 @@ class ImageRays:
     def n_rays(self) -> int:
         return len(self.intrinsics) * self.height * self.width
 
+    def next_to(self, mask) -> np.ndarray:
+        """(M,) bool: the rays with a pixel of ``mask`` ((M,) bool, one per ray) among the 4 next to theirs
+        in their image (left, right, above, below)."""
+        grid = np.asarray(mask, bool)
+        if grid.shape != (self.n_rays,):
+            raise ValueError(f"the mask must have one entry per ray of the {self.n_rays} the layout describes, "
+                             f"got shape {grid.shape}")
+        grid = grid.reshape(-1, self.height, self.width)
+        out = np.zeros_like(grid)
+        out[:, 1:] |= grid[:, :-1]
+        out[:, :-1] |= grid[:, 1:]
+        out[:, :, 1:] |= grid[:, :, :-1]
+        out[:, :, :-1] |= grid[:, :, 1:]
+        return out.reshape(-1)
+
     @classmethod
     def of(cls, scene, views) -> "ImageRays":
         """The layout of :func:`frugal_jax.train.rays.ray_table` of ``scene``'s ``views``."""

@@ -37,7 +37,8 @@ from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
-from .static_refit import AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static
+from .static_refit import (AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static,
+                           still_rays)
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
 from .view_agreement import ImageRays
 
@@ -99,6 +100,7 @@ class WavePlanesConfig:
     refit_agree_mse: float | None = AGREE_MSE  # None: no ray the weight test drops is kept again
     refit_agree_tol: float = AGREE_TOL
     refit_agree_rounds: int = AGREE_ROUNDS
+    refit_outline_mse: float | None = None  # None: no outline test (static_refit.outline_mismatch)
     refit_plane_tv: float | None = None  # None: the run's plane_tv
     eval_chunk: int = 4096
     seed: int = 0
@@ -373,14 +375,28 @@ class PlaneRun:
             self._refit = (key, self.refit(progress=progress))
         return self._refit[1]
 
+    def kept_rays(self, **changes) -> np.ndarray:
+        """(M,) bool, one per training ray (``self.rays``): those that see only still content, on which the refit
+        split trains (:func:`frugal_jax.methods.static_refit.still_rays` with the config's ``refit_*`` settings:
+        the weight test, the agreement with the other views, the outline test). ``changes``: config settings
+        for this call only, as for :meth:`refit`."""
+        self._require_dynamic("refit")
+        cfg = dataclasses.replace(self.cfg, **changes)
+        full, median, _, moving = self.moving_content()
+        return still_rays(full, MaskedDensity.from_voxels(median, moving), self.grid, self.rays, self.settings,
+                          cfg.eval_chunk, max_weight=cfg.refit_max_weight,
+                          layout=ImageRays.of(self.scene, self.scene.train_ids), agree_mse=cfg.refit_agree_mse,
+                          agree_tol=cfg.refit_agree_tol, agree_rounds=cfg.refit_agree_rounds,
+                          outline_mse=cfg.refit_outline_mse)
+
     def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False, **changes):
         """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part (or of ``static``, a
         plane field constant in time over the same box) without its moving voxels, with the config's
         ``refit_*`` settings, on ``rays`` (origins, directions, rgb, times; default the training rays), those
-        ``keep`` selects if given (one bool per ray), else those that see only still content
-        (:func:`~frugal_jax.methods.static_refit.still_rays`: the weight test, then, on the training rays,
-        whose images are known, the agreement with the other views). ``changes``: config settings for this
-        refit only (e.g. ``refit_plane_tv=1e-3``); the run's config stays as it is. Not kept:
+        ``keep`` selects if given (one bool per ray), else those that see only still content: on the training
+        rays, whose images are known, :meth:`kept_rays`; on other rays, the weight test alone
+        (:func:`~frugal_jax.methods.static_refit.still_rays`). ``changes``: config settings for this refit
+        only (e.g. ``refit_plane_tv=1e-3``); the run's config stays as it is. Not kept:
         :meth:`refitted_static` keeps the refit split."""
         self._require_dynamic("refit")
         cfg = dataclasses.replace(self.cfg, **changes)
@@ -388,15 +404,14 @@ class PlaneRun:
         if static is not None and not np.allclose(np.asarray(static.aabb), np.asarray(median.aabb)):
             raise ValueError(f"the refit's start field spans {np.asarray(static.aabb).tolist()}, the run's box is "
                              f"{np.asarray(median.aabb).tolist()}: its moving voxels would land elsewhere")
-        median = median if static is None else static
+        if rays is None and keep is None:
+            keep = self.kept_rays(**changes)
         plane_tv = cfg.plane_tv if cfg.refit_plane_tv is None else cfg.refit_plane_tv
-        layout = ImageRays.of(self.scene, self.scene.train_ids) if rays is None else None
-        field, _ = refit_static(median, full, moving, self.grid, self.rays if rays is None else rays, self.settings,
-                                batch_rays=cfg.batch_rays, plane_tv=plane_tv, chunk=cfg.eval_chunk,
-                                steps=cfg.refit_steps, lr=cfg.refit_lr, max_weight=cfg.refit_max_weight, layout=layout,
-                                agree_mse=cfg.refit_agree_mse, agree_tol=cfg.refit_agree_tol,
-                                agree_rounds=cfg.refit_agree_rounds, keep=keep,
-                                budget_margin=cfg.budget_margin, seed=cfg.seed, progress=progress)
+        field, _ = refit_static(median if static is None else static, full, moving, self.grid,
+                                self.rays if rays is None else rays, self.settings, batch_rays=cfg.batch_rays,
+                                plane_tv=plane_tv, chunk=cfg.eval_chunk, steps=cfg.refit_steps, lr=cfg.refit_lr,
+                                max_weight=cfg.refit_max_weight, keep=keep, budget_margin=cfg.budget_margin,
+                                seed=cfg.seed, progress=progress)
         return field
 
     def extra_renders(self, rundir, views) -> None:

@@ -148,6 +148,16 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
     np.testing.assert_array_equal(agreed[image != 0], weight[image != 0])  # image 3's red is no still content
     assert agreed[image == 0].all()  # images 1 and 2 see the slab behind the cube as image 0 shows it
     np.testing.assert_array_equal(still_rays(*args, layout=layout, agree_mse=-1.0), weight)
+    # the outline test: a pixel of image 3 next to the cube's, half red as if the cube covered half of it, is
+    # dropped; the other kept pixels next to the cube's the full field renders as they are, and they stay
+    outline = np.flatnonzero(weight & layout.next_to(~weight) & (image == 3))
+    assert len(outline) > 4
+    mixed = dict(rays, rgb=rays["rgb"].copy())
+    mixed["rgb"][outline[0]] = 0.5 * (mixed["rgb"][outline[0]] + np.float32([1.0, 0.0, 0.0]))
+    outlined = still_rays(full, static, None, mixed, SETTINGS, 144, layout=layout, outline_mse=1e-3)
+    expected = agreed.copy()
+    expected[outline[0]] = False
+    np.testing.assert_array_equal(outlined, expected)
     with pytest.raises(ValueError, match="agree_rounds"):
         still_rays(*args, layout=layout, agree_rounds=0)
     with pytest.raises(ValueError, match="the layout describes 432 rays, the ray table has 576"):

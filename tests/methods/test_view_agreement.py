@@ -89,3 +89,21 @@ def test_agreement_refusals(plane):
         agreeing_rays(cand, points[cand], layout, usable, ends, rgb, tol=0.05, max_mse=1e-3, min_views=0)
     with pytest.raises(ValueError, match="intrinsics"):
         ImageRays(layout.intrinsics, layout.c2w[:, :3], SIZE, SIZE)
+
+
+def test_next_to_marks_the_four_neighbours_within_each_image(plane):
+    """Against SciPy's binary dilation by the 4-neighbour cross without its centre, image by image: a pixel
+    on an image's last row or column does not reach into the next image."""
+    from scipy import ndimage
+
+    layout = plane[0]
+    mask = np.random.default_rng(0).random(layout.n_rays) < 0.05
+    mask[SIZE * SIZE - 1] = True  # image 0's last pixel: its ray-table neighbour is image 1's first
+    cross = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], bool)
+    expected = np.stack([ndimage.binary_dilation(m, structure=cross) for m in mask.reshape(-1, SIZE, SIZE)])
+    np.testing.assert_array_equal(layout.next_to(mask), expected.reshape(-1))
+    one = np.zeros(layout.n_rays, bool)
+    one[SIZE * SIZE - 1] = True
+    assert np.flatnonzero(layout.next_to(one)).tolist() == [SIZE * SIZE - SIZE - 1, SIZE * SIZE - 2]
+    with pytest.raises(ValueError, match="one entry per ray"):
+        layout.next_to(mask[1:])

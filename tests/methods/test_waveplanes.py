@@ -16,6 +16,7 @@ from frugal_jax.fields.waveplanes import WavePlanes
 from frugal_jax.io import read_curve, read_png
 from frugal_jax.losses.planes import total_plane_tv
 from frugal_jax.metrics.split import depth_absent, moving_left, opaque_depth, own_reference_scores, static_split_scores
+from frugal_jax.methods import waveplanes
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
@@ -54,7 +55,7 @@ def test_waveplanes_run_directory(wave_run):
     assert 0 < m["kept_coefficients"] <= 1 and np.isfinite(m["psnr_compressed"])
 
 
-def test_static_render_differs_from_full_one(wave_run, scene_dir):
+def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     out, m = wave_run
     run, _ = runs.open_run(out)
     v = int(run.scene.test_ids[0])
@@ -77,6 +78,13 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir):
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
+    assert run.kept_rays().shape == (len(run.rays["rgb"]),)  # the rays the refit split trains on
+    seen = {}  # the selection settings reach still_rays (tests/methods/test_static_refit.py tests it)
+    monkeypatch.setattr(waveplanes, "still_rays", lambda *a, **kw: seen.update(kw) or np.ones(len(a[3]["rgb"]), bool))
+    run.kept_rays(refit_outline_mse=2e-3, refit_agree_rounds=3)
+    monkeypatch.undo()
+    assert (seen["outline_mse"], seen["agree_rounds"], seen["agree_mse"]) == (2e-3, 3, run.cfg.refit_agree_mse)
+    assert seen["layout"].n_rays == len(run.rays["rgb"]) and run.cfg.refit_outline_mse is None
     smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1],
                        refit_plane_tv=1e4)  # the refit's own TV weight, from a given start, for this refit only
     assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
