@@ -158,6 +158,37 @@ def view_renders(trained, ids, far: float, field=None) -> tuple[np.ndarray, np.n
             np.stack([opaque_depth(o["depth"], o["opacity"], far) for o in outs]))
 
 
+def refit_scorer(trained, exact, group: str = "spinning_box", high_contrast: float = 0.5):
+    """``score(field) -> dict`` of a static field of ``trained`` on its test views, as the refit studies report it:
+    ``still_psnr`` against the exact images off the moving content, ``absent`` and ``absent_<group>``
+    ((colour, depth) shares, overall and for the moving object ``group``, as in :func:`split_row`), and
+    ``absent_high`` / ``pixels_high``: the colour test where the contrast between the object and what lies
+    behind it is ``high_contrast`` or more (an edge of :data:`frugal_jax.metrics.split.CONTRAST_EDGES`)."""
+    from frugal_jax.metrics.split import (absent_by_contrast, depth_absent, opaque_depth, pooled_masked_psnr,
+                                          static_split_scores)
+
+    ids, far = trained.scene.test_ids, exact.far
+    gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
+    gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
+    counted = mask & (frames_seeing(exact, ids, trained.scene.train_ids, mask) > 0)
+    in_group = object_masks(exact, ids)[group]
+    full, full_depth = view_renders(trained, ids, far)
+
+    def absent(still, still_depth, where):
+        colour = static_split_scores(still, full, gt_static, gt, counted & where)["moving_absent_where_rendered"]
+        depth = depth_absent(still_depth, full_depth, *gt_depths, mask & where)["depth_absent_where_rendered"]
+        return colour, depth
+
+    def score(field) -> dict:
+        still, still_depth = view_renders(trained, ids, far, field)
+        high = absent_by_contrast(still, full, gt_static, gt, counted)[high_contrast]
+        return {"still_psnr": pooled_masked_psnr(still, gt, ~mask), "absent": absent(still, still_depth, True),
+                f"absent_{group}": absent(still, still_depth, in_group), "absent_high": high["absent"],
+                "pixels_high": high["pixels"]}
+
+    return score
+
+
 def finished_run(argv, doc: str, name: str):
     """For a script that scores one of this bench's runs: its ``--out`` folder (parsed from ``argv``, described
     by ``doc``) and the run ``name`` there with the exact scene (:func:`bench_dynamic.open_with_exact_scene`).

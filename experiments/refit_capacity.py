@@ -29,7 +29,7 @@ import time
 import equinox as eqx
 import numpy as np
 
-from bench_static_split import finished_run, frames_seeing, object_masks, view_renders
+from bench_static_split import finished_run, refit_scorer
 
 RUN = "dynamic-hp-2000"
 BOX = "spinning_box"
@@ -66,28 +66,15 @@ def refitted(trained, rays: str, change: str, free):
                          refit_plane_tv=tv), tv
 
 
+def percents(pair) -> str:
+    """A (colour, depth) pair of shares as ``colour / depth`` in percent."""
+    return " / ".join(f"{100 * v:.1f}" for v in pair)
+
+
 def main(argv=None) -> None:
-    from frugal_jax.metrics.split import (absent_by_contrast, depth_absent, opaque_depth, pooled_masked_psnr,
-                                          static_split_scores)
-
     root, trained, exact = finished_run(argv, __doc__, RUN)
-    ids, far = trained.scene.test_ids, exact.far
-    gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
-    gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
-    counted = mask & (frames_seeing(exact, ids, trained.scene.train_ids, mask) > 0)
-    everywhere, box = np.ones_like(mask), object_masks(exact, ids)[BOX]
     free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
-
-    def render(field=None):
-        return view_renders(trained, ids, far, field)
-
-    full, full_depth = render()
-
-    def absent(still, still_depth, group):
-        colour = static_split_scores(still, full, gt_static, gt, counted & group)["moving_absent_where_rendered"]
-        depth = depth_absent(still_depth, full_depth, *gt_depths, mask & group)["depth_absent_where_rendered"]
-        return f"{100 * colour:.1f} / {100 * depth:.1f}"
-
+    score = refit_scorer(trained, exact, BOX, HIGH_CONTRAST)
     lines = [f"`{RUN}`'s static split refitted with one setting changed at a time, on the rays the exact masks of "
              "the moving content leave (the best any choice of rays can do) or on those the refit split chooses. "
              "Absent %: colour / depth.", "",
@@ -97,11 +84,10 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         field, tv = refitted(trained, rays, change, free)
         seconds = time.perf_counter() - t0
-        still, still_depth = render(field)
-        high = absent_by_contrast(still, full, gt_static, gt, counted)[HIGH_CONTRAST]
-        lines.append(f"| {rays} | {change} | {tv:g} | {seconds:.0f} | {pooled_masked_psnr(still, gt, ~mask):.2f} | "
-                     f"{absent(still, still_depth, everywhere)} | {absent(still, still_depth, box)} | "
-                     f"{100 * high['absent']:.1f} ({high['pixels']}) |")
+        s = score(field)
+        lines.append(f"| {rays} | {change} | {tv:g} | {seconds:.0f} | {s['still_psnr']:.2f} | "
+                     f"{percents(s['absent'])} | {percents(s[f'absent_{BOX}'])} | "
+                     f"{100 * s['absent_high']:.1f} ({s['pixels_high']}) |")
         print(lines[-1], flush=True)
     (root / "refit_capacity.md").write_text("\n".join(lines) + "\n")
     print((root / "refit_capacity.md").read_text())
