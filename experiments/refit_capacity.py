@@ -71,6 +71,13 @@ def percents(pair) -> str:
     return " / ".join(f"{100 * v:.1f}" for v in pair)
 
 
+def score_cells(s: dict) -> str:
+    """The table cells of a :func:`bench_static_split.refit_scorer` score: still PSNR, absent % overall and for
+    the :data:`BOX`, and the colour test at high contrast with its pixel count."""
+    return (f"{s['still_psnr']:.2f} | {percents(s['absent'])} | {percents(s[f'absent_{BOX}'])} | "
+            f"{100 * s['absent_high']:.1f} ({s['pixels_high']})")
+
+
 def main(argv=None) -> None:
     root, trained, exact = finished_run(argv, __doc__, RUN)
     free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
@@ -84,10 +91,7 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         field, tv = refitted(trained, rays, change, free)
         seconds = time.perf_counter() - t0
-        s = score(field)
-        lines.append(f"| {rays} | {change} | {tv:g} | {seconds:.0f} | {s['still_psnr']:.2f} | "
-                     f"{percents(s['absent'])} | {percents(s[f'absent_{BOX}'])} | "
-                     f"{100 * s['absent_high']:.1f} ({s['pixels_high']}) |")
+        lines.append(f"| {rays} | {change} | {tv:g} | {seconds:.0f} | {score_cells(score(field))} |")
         print(lines[-1], flush=True)
     (root / "refit_capacity.md").write_text("\n".join(lines) + "\n")
     print((root / "refit_capacity.md").read_text())
