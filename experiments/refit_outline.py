@@ -1,7 +1,7 @@
 """Which training rays poison the refit split, and does the outline test remove them? Two trainings compared.
 
 The refit split (:mod:`frugal_jax.methods.static_refit`) trains the static planes on the training rays
-it judges free of moving content. Against the exact masks of the built-in scene, a few hundred of the
+it judges free of moving content. Against the exact masks of the built-in scene, 100 to 300 of the
 rays it keeps show moving content: pixels on the outline of a moving object, which mix it with what
 lies behind (the exact images average 2 x 2 rays per pixel) while the full field's outline is off by a
 pixel or so. The outline test (``refit_outline_mse``) drops the kept rays next to a dropped one whose

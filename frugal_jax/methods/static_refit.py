@@ -14,9 +14,9 @@ test also drops rays that show only still content. Where the rays are whole trai
 agrees with the other images that see the point where the static field's ray ends
 (:func:`~.view_agreement.agreeing_rays`). A pixel on the outline of moving content mixes it with what
 lies behind, and the full field's outline is off by a pixel or so: the weight test keeps some such
-rays, and a few hundred of them, on the slab where the spinning box stands, cost the refit two
-points of the colour test on the built-in scene. The outline test (:func:`outline_mismatch`) drops
-the kept rays next to a dropped one whose colour the full field does not reproduce. Starting from
+rays (100 to 300 of the 205k training rays on the built-in scene, most on the slab where the spinning
+box stands). The optional outline test (:func:`outline_mismatch`) drops the kept rays next to a
+dropped one whose colour the full field does not reproduce. Starting from
 the masked median field, :func:`refit_static` trains the space planes and the decoder on the kept
 rays, with the moving voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
 The rays through the moving voxels at the times the content is elsewhere are among them: they
