@@ -250,7 +250,7 @@ class PlaneRun:
         self.optimizer = cfg.optimizer(field)
         self.state = init_state(field, self.optimizer, k_state)
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
-        self._refit = None  # ((step, settings it reads), field): the "refit" static split made last
+        self._refit = None  # (params, settings it reads, field): the "refit" static split made last
         self._moving = None  # (params, moving_content of them): alpha over time is seconds of rendering
         self._refresh_settings()
 
@@ -342,22 +342,22 @@ class PlaneRun:
         split = check_static_split(self.cfg.static_split if split is None else split)
         if split in STATIC_REDUCTIONS:
             return self.state.params.static_only(split)
-        self._require_dynamic(split)
+        self._require_dynamic(f"the {split!r} static split")
         if split == "refit":
             return self.refitted_static()
         full, median, alpha, moving = self.moving_content()
         return MaskedDensity.from_voxels(median, moving, dynamic=full, away=time_away(alpha, moving))
 
-    def _require_dynamic(self, split: str) -> None:
+    def _require_dynamic(self, what: str) -> None:
+        """Refuse ``what`` (a phrase naming it) on a run of a static scene, which has no moving content."""
         if not self.dynamic:
-            raise ValueError(f"the {split!r} static split needs a dynamic run: a static scene has no moving content")
+            raise ValueError(f"{what} needs a dynamic run: a static scene has no moving content")
 
     def moving_content(self):
         """The renderable full field, its temporal-median part, alpha over time and the voxels of its
         moving content (:func:`frugal_jax.fields.moving.moving_voxels`), shared by the masked and refit splits
         and kept until the parameters change."""
-        if not self.dynamic:
-            raise ValueError("a static run has no moving content: it needs a dynamic scene")
+        self._require_dynamic("moving_content")
         params = self.state.params
         if self._moving is None or self._moving[0] is not params:
             full = planes_of(params)
@@ -366,21 +366,22 @@ class PlaneRun:
         return self._moving[1]
 
     def refitted_static(self, progress: bool = False):
-        """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per training step
-        and set of the settings it reads (``refit_*`` and :data:`REFIT_READS`) and kept."""
+        """The ``"refit"`` static split (:meth:`refit` of the training rays), trained once per set of parameters
+        (as :meth:`moving_content`) and of the settings it reads (``refit_*`` and :data:`REFIT_READS`) and kept."""
         cfg = self.cfg
-        key = (self.step, *(getattr(cfg, f.name) for f in dataclasses.fields(cfg)
-                            if f.name.startswith("refit_") or f.name in REFIT_READS))
-        if self._refit is None or self._refit[0] != key:
-            self._refit = (key, self.refit(progress=progress))
-        return self._refit[1]
+        params = self.state.params
+        settings = tuple(getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+                         if f.name.startswith("refit_") or f.name in REFIT_READS)
+        if self._refit is None or self._refit[0] is not params or self._refit[1] != settings:
+            self._refit = (params, settings, self.refit(progress=progress))
+        return self._refit[2]
 
     def kept_rays(self, **changes) -> np.ndarray:
         """(M,) bool, one per training ray (``self.rays``): those that see only still content, on which the refit
         split trains (:func:`frugal_jax.methods.static_refit.still_rays` with the config's ``refit_*`` settings:
         the weight test, the agreement with the other views, the outline test). ``changes``: config settings
         for this call only, as for :meth:`refit`."""
-        self._require_dynamic("refit")
+        self._require_dynamic("kept_rays")
         cfg = dataclasses.replace(self.cfg, **changes)
         full, median, _, moving = self.moving_content()
         return still_rays(full, MaskedDensity.from_voxels(median, moving), self.grid, self.rays, self.settings,
@@ -398,7 +399,7 @@ class PlaneRun:
         (:func:`~frugal_jax.methods.static_refit.still_rays`). ``changes``: config settings for this refit
         only (e.g. ``refit_plane_tv=1e-3``); the run's config stays as it is. Not kept:
         :meth:`refitted_static` keeps the refit split."""
-        self._require_dynamic("refit")
+        self._require_dynamic("the refit")
         cfg = dataclasses.replace(self.cfg, **changes)
         full, median, _, moving = self.moving_content()
         if static is not None and not np.allclose(np.asarray(static.aabb), np.asarray(median.aabb)):

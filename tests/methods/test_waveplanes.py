@@ -72,9 +72,12 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     refit = run.static_field("refit")
     assert isinstance(refit, MaskedDensity) and refit.dynamic is None
     np.testing.assert_array_equal(np.asarray(refit.removed.mask), np.asarray(masked.removed.mask))
-    assert run.static_field("refit") is refit  # trained once per training step
+    assert run.static_field("refit") is refit  # trained once per set of parameters
     run.cfg = dataclasses.replace(run.cfg, seed=run.cfg.seed + 1)  # and per setting it reads
-    assert run.static_field("refit") is not refit
+    reseeded = run.static_field("refit")
+    assert reseeded is not refit
+    run.state = eqx.tree_at(lambda s: s.params, run.state, jax.tree_util.tree_map(lambda x: x, run.state.params))
+    assert run.static_field("refit") is not reseeded  # other parameters at the same step
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
@@ -138,8 +141,9 @@ def test_kplanes_and_static_scenes(scene_dir, tmp_path):
     for split in ("masked", "refit"):
         with pytest.raises(ValueError, match="needs a dynamic run"):
             still.static_field(split)
-    with pytest.raises(ValueError, match="no moving content"):
-        still.moving_content()
+    for call in (still.moving_content, still.kept_rays, still.refit):
+        with pytest.raises(ValueError, match=f"{call.__name__}.* needs a dynamic run: a static scene has no moving"):
+            call()
 
 
 def test_waveplanes_trains_on_multiview_video(tmp_path):
