@@ -49,6 +49,7 @@ Writes ``<out>/static_split.{md,csv}``, ``<out>/static_split.png`` and ``<out>/s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,35 @@ def frames_seeing(exact, ids, train_ids, mask) -> np.ndarray:
         out[n][pick] = count
         out[n][mask[n] & ~(depth > 0)] = len(specs)
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class TestTruth:
+    """The exact scene at a run's test views ``ids``: images ``gt`` and static images ``gt_static`` (N, H, W, 3),
+    the moving-object ``mask`` (N, H, W), opaque ``depths`` (exact static, exact; a miss counts as the far
+    bound) and :func:`frames_seeing` of the mask's pixels."""
+
+    ids: np.ndarray
+    gt: np.ndarray
+    gt_static: np.ndarray
+    mask: np.ndarray
+    depths: tuple
+    frames: np.ndarray
+
+    @property
+    def counted(self) -> np.ndarray:
+        """The moving pixels the colour test counts: what lies behind them was seen in some training frame."""
+        return self.mask & (self.frames > 0)
+
+    @classmethod
+    def of(cls, trained, exact) -> "TestTruth":
+        from frugal_jax.metrics.split import opaque_depth
+
+        ids = trained.scene.test_ids
+        mask = exact.meta["moving_mask"][ids]
+        depths = tuple(opaque_depth(d, d > 0, exact.far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
+        return cls(ids, exact.images[ids], exact.meta["static_images"][ids], mask, depths,
+                   frames_seeing(exact, ids, trained.scene.train_ids, mask))
 
 
 FRAME_BINS = ((1, 3), (4, 7), (8, 15), (16, 31), (32, None))  # training frames that saw what lies behind
@@ -164,13 +194,11 @@ def refit_scorer(trained, exact, group: str = "spinning_box", high_contrast: flo
     ((colour, depth) shares, overall and for the moving object ``group``, as in :func:`split_row`), and
     ``absent_high`` / ``pixels_high``: the colour test where the contrast between the object and what lies
     behind it is ``high_contrast`` or more (an edge of :data:`frugal_jax.metrics.split.CONTRAST_EDGES`)."""
-    from frugal_jax.metrics.split import (absent_by_contrast, depth_absent, opaque_depth, pooled_masked_psnr,
-                                          static_split_scores)
+    from frugal_jax.metrics.split import absent_by_contrast, depth_absent, pooled_masked_psnr, static_split_scores
 
-    ids, far = trained.scene.test_ids, exact.far
-    gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
-    gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
-    counted = mask & (frames_seeing(exact, ids, trained.scene.train_ids, mask) > 0)
+    truth, far = TestTruth.of(trained, exact), exact.far
+    ids, gt, gt_static, mask, gt_depths, counted = (truth.ids, truth.gt, truth.gt_static, truth.mask, truth.depths,
+                                                    truth.counted)
     in_group = object_masks(exact, ids)[group]
     full, full_depth = view_renders(trained, ids, far)
 
@@ -196,10 +224,15 @@ def finished_run(argv, doc: str, name: str):
     p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="experiments/results/static_split")
     root = Path(p.parse_args(argv).out)
-    run = root / "runs" / name
+    return (root, *opened_run(root / "runs" / name, "train it first with experiments/bench_static_split.py"))
+
+
+def opened_run(run: Path, hint: str):
+    """:func:`bench_dynamic.open_with_exact_scene` of the run at ``run``; refuses with ``hint`` (how to train it)
+    when that run has not finished."""
     if not (run / "metrics.json").is_file():
-        raise SystemExit(f"{run}: no finished run; train it first with experiments/bench_static_split.py")
-    return (root, *open_with_exact_scene(run))
+        raise SystemExit(f"{run}: no finished run; {hint}")
+    return open_with_exact_scene(run)
 
 
 def reference_refits(trained, exact, names=REFERENCES) -> dict:
@@ -272,14 +305,12 @@ def score_run(run: Path, splits, references: bool = False) -> tuple[list[dict], 
     {name: (N, H, W, 3)} of the first 3 test views, and the :func:`failure_crops` of the :data:`FAILURES_OF`
     split (empty if it is not among ``splits``)."""
     from frugal_jax.metrics import psnr
-    from frugal_jax.metrics.split import opaque_depth
 
     trained, exact = open_with_exact_scene(run)
-    ids, far = trained.scene.test_ids, exact.far
-    gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
-    gt_depths = tuple(opaque_depth(d, d > 0, far) for d in (exact.meta["static_depth"][ids], exact.depth[ids]))
+    truth, far = TestTruth.of(trained, exact), exact.far
+    ids, gt, gt_static, mask, gt_depths, frames = (truth.ids, truth.gt, truth.gt_static, truth.mask, truth.depths,
+                                                   truth.frames)
     per_object = object_masks(exact, ids)
-    frames = frames_seeing(exact, ids, trained.scene.train_ids, mask)
     seen = frames > 0
     reference = object_free_reference(trained, exact, ids)
 

@@ -37,8 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_dynamic import open_with_exact_scene
-from bench_static_split import refit_scorer
+from bench_static_split import opened_run, refit_scorer
 from refit_capacity import BOX, HIGH_CONTRAST, score_cells
 
 RUNS = ("experiments/results/static_split/runs/dynamic-hp-2000",
@@ -59,9 +58,7 @@ def rays_of(trained, free, choice: str) -> tuple[np.ndarray, dict]:
 
 def run_rows(run: Path) -> list[str]:
     """One table row per choice of rays for the run at ``run``."""
-    if not (run / "metrics.json").is_file():
-        raise SystemExit(f"{run}: no finished run; train it first (see this script's docs)")
-    trained, exact = open_with_exact_scene(run)
+    trained, exact = opened_run(run, "train it first (see this script's docs)")
     psnr = json.loads((run / "metrics.json").read_text())["psnr"]
     seed = trained.cfg.seed
     free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench_static_split import REFERENCES, finished_run, frames_seeing, object_masks, reference_refits, view_renders
+from bench_static_split import REFERENCES, TestTruth, finished_run, object_masks, reference_refits, view_renders
 
 RUN = "dynamic-hp-2000"
 SPLITS = ("refit", REFERENCES[1], REFERENCES[2])
@@ -38,9 +38,8 @@ def main(argv=None) -> None:
     from frugal_jax.metrics.split import absent_by_contrast
 
     root, trained, exact = finished_run(argv, __doc__, RUN)
-    ids = trained.scene.test_ids
-    gt, gt_static, mask = exact.images[ids], exact.meta["static_images"][ids], exact.meta["moving_mask"][ids]
-    counted = mask & (frames_seeing(exact, ids, trained.scene.train_ids, mask) > 0)
+    truth = TestTruth.of(trained, exact)
+    ids, gt, gt_static, mask, counted = truth.ids, truth.gt, truth.gt_static, truth.mask, truth.counted
     groups = {"all": counted, **{label: counted & m for label, m in object_masks(exact, ids).items()}}
 
     def render(field=None):
