@@ -38,7 +38,8 @@ from ..fields.moving import MaskedDensity, VoxelWeight
 from ..fields.planes import PlaneField, time_plane_ids
 from ..losses.planes import total_plane_tv
 from ..render.occupancy import OccupancyGrid
-from ..render.volume import RenderSettings, render_rays
+from ..render.volume import RenderSettings, render_counts, render_rays
+from ..train.sharding import random_batch
 from ..train.state import init_state, make_train_step
 from .tensorf import grown_budgets, render_image_rays
 from .view_agreement import ImageRays, agreeing_rays
@@ -148,14 +149,11 @@ def refit_loss(params: MaskedDensity, key, grid, rays: dict, settings: RenderSet
                plane_tv: float):
     """Photometric MSE on a random batch of ``rays`` plus plane TV on the static planes. Returns (total, logs)."""
     k_idx, k_jit = jax.random.split(key)
-    idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
-    batch = {k: v[idx] for k, v in rays.items()}
+    batch = random_batch(k_idx, rays, batch_rays)
     out = render_rays(params, grid, batch["origins"], batch["directions"], k_jit, settings, randomize=True,
                       times=batch["times"])
     mse = jnp.mean(jnp.square(out["rgb"] - batch["rgb"]))
-    logs = {"rgb": mse, "occupied": out["occupied"], "density_overflow": out["density_overflow"],
-            "color_overflow": out["color_overflow"], "color_evals": out["color_evals"]}
-    return mse + plane_tv * total_plane_tv(params.field), logs
+    return mse + plane_tv * total_plane_tv(params.field), {"rgb": mse, **render_counts(out)}
 
 
 def refit_static(static: PlaneField, full, removed, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,

@@ -54,7 +54,7 @@ from ..render.neus import render_sdf_rays
 from ..render.sampling import ray_jitter, stratified
 from ..render.transient import render_transient, time_integrated, weight_histogram
 from ..train.rays import camera_rays
-from ..train.sharding import constrain_batch, method_mesh, on_mesh
+from ..train.sharding import constrain_batch, method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 from ..train.unseen_poses import sphere_cameras
 from .tensorf import with_preset
@@ -337,8 +337,7 @@ def surface_loss(params, key, data, objective, geo: Geometry, sizes: Sizes, step
     ``mesh``'s devices, if any). Returns (total, logs)."""
     k_idx, k_patch, k_jit, k_sparse = jax.random.split(key, 4)
     B = sizes.batch_rays
-    idx = jax.random.randint(k_idx, (B,), 0, data["origins"].shape[0])
-    batch = constrain_batch({k: data[k][idx] for k in RAY_KEYS if k in data}, mesh)
+    batch = random_batch(k_idx, {k: data[k] for k in RAY_KEYS if k in data}, B, mesh)
     o, d = batch["origins"], batch["directions"]
     if sizes.n_patches:
         pidx = _patch_indices(k_patch, sizes, data["patch_origins"].shape[0] // (sizes.height * sizes.width))

@@ -23,10 +23,10 @@ from ..fields.tensorf import TensoRFVM, resolution_from_voxels
 from ..losses import AppearanceTV, DensityL1, DensityTV, Photometric, evaluate, reweight
 from ..metrics import mse_to_psnr
 from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate, occupied_bounds
-from ..render.volume import RenderSettings, render_rays
+from ..render.volume import RenderSettings, render_counts, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.schedules import exponential_decay, log_linear_voxels, scale_steps
-from ..train.sharding import constrain_batch, method_mesh, on_mesh
+from ..train.sharding import method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 
 REFERENCE_STEPS = 30000
@@ -194,14 +194,10 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
     """Objective on a random batch of training rays (sharded over ``mesh``'s devices, if any).
     Returns (total, logs)."""
     k_idx, k_jit = jax.random.split(key)
-    idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
-    batch = constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
+    batch = random_batch(k_idx, rays, batch_rays, mesh)
     out = render_rays(params, grid, batch["origins"], batch["directions"], k_jit, settings, randomize=True)
     total, values = evaluate(objective, out, batch, params)
-    logs = dict(values, psnr=mse_to_psnr(values["rgb"]) if "rgb" in values else jnp.nan,
-                occupied=out["occupied"], density_overflow=out["density_overflow"],
-                color_overflow=out["color_overflow"], density_evals=out["density_evals"],
-                color_evals=out["color_evals"])
+    logs = dict(values, psnr=mse_to_psnr(values["rgb"]) if "rgb" in values else jnp.nan, **render_counts(out))
     return total, logs
 
 

@@ -32,9 +32,9 @@ from ..losses import Photometric, SampleDensityL1, evaluate
 from ..losses.planes import PlaneTV, TimeL1, TimeSmoothness
 from ..metrics import mse_to_psnr, psnr, ssim
 from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate
-from ..render.volume import RenderSettings, render_rays
+from ..render.volume import RenderSettings, render_counts, render_rays
 from ..train.rays import camera_rays, ray_table, view_rays
-from ..train.sharding import constrain_batch, method_mesh, on_mesh
+from ..train.sharding import method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
 from .static_refit import (AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static,
@@ -161,15 +161,11 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
     """Objective on a random batch of training rays (with their capture times), sharded over ``mesh``'s
     devices if any. Returns (total, logs)."""
     k_idx, k_jit = jax.random.split(key)
-    idx = jax.random.randint(k_idx, (batch_rays,), 0, rays["rgb"].shape[0])
-    batch = constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
+    batch = random_batch(k_idx, rays, batch_rays, mesh)
     out = render_rays(planes_of(params), grid, batch["origins"], batch["directions"], k_jit, settings,
                       randomize=True, times=batch.get("times"))
     total, values = evaluate(objective, out, batch, params)
-    logs = dict(values, psnr=mse_to_psnr(values["rgb"]), occupied=out["occupied"],
-                density_overflow=out["density_overflow"], color_overflow=out["color_overflow"],
-                density_evals=out["density_evals"], color_evals=out["color_evals"])
-    return total, logs
+    return total, dict(values, psnr=mse_to_psnr(values["rgb"]), **render_counts(out))
 
 
 def warmup_cosine(cfg) -> optax.Schedule:

@@ -124,3 +124,12 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
                color_evals=jnp.minimum(shade.count, shade.valid.size),
                density_overflow=dens.overflow, color_overflow=shade.overflow)
     return out
+
+
+#: The statistics :func:`render_rays` returns besides its images: samples occupied, evaluated, past the budgets.
+RENDER_COUNTS = ("occupied", "density_evals", "color_evals", "density_overflow", "color_overflow")
+
+
+def render_counts(out: dict) -> dict:
+    """The :data:`RENDER_COUNTS` of a :func:`render_rays` output, for a step's logs (budgets grow from them)."""
+    return {k: out[k] for k in RENDER_COUNTS}

@@ -220,3 +220,13 @@ def distributed_init(coordinator_address: str | None = None, num_processes: int 
         raise ValueError(f"distributed_init: process id {index} is outside 0..{count - 1}")
     jax.distributed.initialize(coordinator_address=address, num_processes=count, process_id=index)
     return {"process_id": jax.process_index(), "num_processes": jax.process_count(), "initialized": True}
+
+
+def random_batch(key, table: dict, size: int, mesh: Mesh | None = None) -> dict:
+    """Inside a jitted step: ``size`` rows of every array of ``table`` (same leading length), drawn uniformly
+    with replacement by ``key``, sharded over ``mesh``'s devices if any (:func:`constrain_batch`)."""
+    lengths = {k: v.shape[0] for k, v in table.items()}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"random_batch needs one leading length for every array of the table, got {lengths}")
+    idx = jax.random.randint(key, (size,), 0, next(iter(lengths.values())))
+    return constrain_batch({k: v[idx] for k, v in table.items()}, mesh)

@@ -24,7 +24,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 from frugal_jax.fields.tensorf import TensoRFVM
 from frugal_jax.render.volume import RenderSettings, render_rays
-from frugal_jax.train.sharding import constrain_batch, ray_mesh, replicate, shard_rays
+from frugal_jax.train.sharding import constrain_batch, random_batch, ray_mesh, replicate, shard_rays
 from frugal_jax.train.state import init_state, make_train_step
 
 N_RAYS, BATCH, STEPS = 512, 64, 3
@@ -46,8 +46,7 @@ def ray_table(seed=0):
 
 def sample_batch(rays, key, mesh):
     """batch_loss's sampling: random rays from the full table, then sharded over the mesh."""
-    idx = jax.random.randint(key, (BATCH,), 0, rays["rgb"].shape[0])
-    return constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
+    return random_batch(key, rays, BATCH, mesh)
 
 
 def loss_fn(params, key, rays, mesh):

@@ -15,6 +15,7 @@ import pytest
 from frugal_jax.train.sharding import (
     constrain_batch,
     distributed_init,
+    random_batch,
     ray_mesh,
     replicate,
     shard_rays,
@@ -88,3 +89,14 @@ def test_distributed_init_single_process_is_a_no_op(monkeypatch):
         distributed_init(num_processes=2, process_id=0)
     with pytest.raises(ValueError, match="outside"):
         distributed_init("localhost:1", num_processes=2, process_id=2)
+
+
+def test_random_batch_draws_whole_rows():
+    """The rows jax.random.randint draws, the same in every array; one leading length for all, or a clear error."""
+    table = {"t": jnp.arange(10.0), "rgb": jnp.arange(30.0).reshape(10, 3)}
+    key = jax.random.PRNGKey(4)
+    batch = random_batch(key, table, 64)
+    idx = jax.random.randint(key, (64,), 0, 10)
+    assert (batch["t"] == idx).all() and (batch["rgb"] == 3 * idx[:, None] + jnp.arange(3)).all()
+    with pytest.raises(ValueError, match="one leading length"):
+        random_batch(key, {"t": jnp.arange(10.0), "rgb": jnp.zeros((9, 3))}, 4)
