@@ -32,6 +32,7 @@ against training seconds for every configuration) and ``<out>/depth_<scene>.png`
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import subprocess
@@ -144,22 +145,36 @@ def rendered_depth(scene, depth: np.ndarray) -> np.ndarray:
 
 def run_scene(run_dir: Path):
     """The scene a run trained on, loaded as its ``config.json`` records it."""
+    return _scene_and_depths(_data_of(run_dir))[0]
+
+
+def _data_of(run_dir: Path) -> str:
+    """The data a run's ``config.json`` records (source and loader arguments), as a key for
+    :func:`_scene_and_depths`."""
     saved = json.loads((run_dir / "config.json").read_text())
-    return resolve_data(saved["data"], **saved["data_args"])
+    return json.dumps([saved["data"], saved["data_args"]], sort_keys=True)
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_and_depths(data: str):
+    """The scene of :func:`_data_of`'s key and :func:`mesh_depth` of its test views, made once for all the runs
+    that share the scene (rasterising the GT mesh takes longer than reading a run's depth)."""
+    source, args = json.loads(data)
+    scene = resolve_data(source, **args)
+    return scene, [mesh_depth(scene, int(v)) for v in scene.test_ids]
 
 
 def depth_error(run_dir: Path):
     """Mean over the test views of the L1 depth error on pixels that hit the GT mesh (and lie in the
     object mask where the scene has masks), in the loaded scene's units; None without a GT mesh."""
-    scene = run_scene(run_dir)
+    scene, depths = _scene_and_depths(_data_of(run_dir))
     errors = []
-    for v in scene.test_ids:
-        gt = mesh_depth(scene, int(v))
+    for v, gt in zip(scene.test_ids, depths):
         if gt is None:
             return None
         z, mask = gt
         if scene.masks is not None:
-            mask &= scene.masks[v] > 0.5
+            mask = mask & (scene.masks[v] > 0.5)  # not in place: the cached mask stays
         pred = rendered_depth(scene, read_exr(run_dir / "depth" / f"test_{int(v):03d}.exr"))
         errors.append(float(np.mean(np.abs(pred - z)[mask])))
     return float(np.mean(errors))
