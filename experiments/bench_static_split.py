@@ -235,6 +235,12 @@ def opened_run(run: Path, hint: str):
     return open_with_exact_scene(run)
 
 
+def free_rays(trained, exact) -> np.ndarray:
+    """(M,) bool, one per training ray of ``trained`` (``trained.rays``): the rays whose pixel the exact masks
+    show free of moving content (no sub-pixel ray meets a moving object)."""
+    return ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
+
+
 def reference_refits(trained, exact, names=REFERENCES) -> dict:
     """{:data:`REFERENCES` name: field}: references for the refit split's scores, its space planes and decoder
     trained with the run's refit settings (``PlaneRun.refit``) on other choices of rays: those the weight
@@ -244,7 +250,7 @@ def reference_refits(trained, exact, names=REFERENCES) -> dict:
     image (``clean images``: what lies behind the moving content is given too, so what fails is the
     static field's own reconstruction error). ``names``: which of them to refit (all by default)."""
     train = np.asarray(trained.scene.train_ids)
-    free = ~exact.meta["moving_mask"][train].reshape(-1)
+    free = free_rays(trained, exact)
     clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
     refits = {REFERENCES[0]: lambda: trained.refit(progress=True, refit_agree_mse=None),
               REFERENCES[1]: lambda: trained.refit(keep=free, progress=True),

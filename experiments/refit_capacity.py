@@ -27,9 +27,8 @@ from __future__ import annotations
 import time
 
 import equinox as eqx
-import numpy as np
 
-from bench_static_split import finished_run, refit_scorer
+from bench_static_split import finished_run, free_rays, refit_scorer
 
 RUN = "dynamic-hp-2000"
 BOX = "spinning_box"
@@ -80,7 +79,7 @@ def score_cells(s: dict) -> str:
 
 def main(argv=None) -> None:
     root, trained, exact = finished_run(argv, __doc__, RUN)
-    free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
+    free = free_rays(trained, exact)
     score = refit_scorer(trained, exact, BOX, HIGH_CONTRAST)
     lines = [f"`{RUN}`'s static split refitted with one setting changed at a time, on the rays the exact masks of "
              "the moving content leave (the best any choice of rays can do) or on those the refit split chooses. "

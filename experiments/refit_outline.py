@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_static_split import opened_run, refit_scorer
+from bench_static_split import free_rays, opened_run, refit_scorer
 from refit_capacity import BOX, HIGH_CONTRAST, score_cells
 
 RUNS = ("experiments/results/static_split/runs/dynamic-hp-2000",
@@ -61,7 +61,7 @@ def run_rows(run: Path) -> list[str]:
     trained, exact = opened_run(run, "train it first (see this script's docs)")
     psnr = json.loads((run / "metrics.json").read_text())["psnr"]
     seed = trained.cfg.seed
-    free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
+    free = free_rays(trained, exact)
     score = refit_scorer(trained, exact, BOX, HIGH_CONTRAST)
     rows = []
     for choice in CHOICES:

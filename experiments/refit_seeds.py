@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_static_split import opened_run, refit_scorer
+from bench_static_split import free_rays, opened_run, refit_scorer
 from refit_capacity import BOX, HIGH_CONTRAST, score_cells
 from refit_outline import CHOICES as ALL_CHOICES
 from refit_outline import RUNS, rays_of
@@ -95,7 +95,7 @@ def main(argv=None) -> None:
     for run in map(Path, args.runs):
         trained, exact = opened_run(run, "train it first (see refit_outline.py's docs)")
         psnr = json.loads((run / "metrics.json").read_text())["psnr"]
-        free = ~exact.meta["moving_mask"][np.asarray(trained.scene.train_ids)].reshape(-1)
+        free = free_rays(trained, exact)
         score = refit_scorer(trained, exact, BOX, HIGH_CONTRAST)
         for choice in args.choices:
             keep, changes = rays_of(trained, free, choice)

@@ -5,16 +5,15 @@ parameters, optimiser state and the training ray table are replicated on every
 device; the batch of rays a step samples is sharded over the axis, so every device
 renders ``batch / n_devices`` rays and XLA all-reduces the gradients. The step itself
 is the ordinary jitted step of :func:`frugal_jax.train.state.make_train_step`; the only
-change inside a loss is one call to :func:`constrain_batch` right after the batch is
-gathered::
+change inside a loss is that its batch is drawn by :func:`random_batch`, which gathers it and
+marks it sharded (:func:`constrain_batch`)::
 
     mesh = ray_mesh()                                   # every device
     state = replicate(state, mesh)
     rays = replicate(rays, mesh)                        # the full table on each device
 
     def loss(params, key, rays, mesh):                  # mesh: hashable, hence static
-        idx = jax.random.randint(key, (batch_rays,), 0, rays["rgb"].shape[0])
-        batch = constrain_batch({k: v[idx] for k, v in rays.items()}, mesh)
+        batch = random_batch(key, rays, batch_rays, mesh)
         ...
 
     step = make_train_step(loss, optimizer)
