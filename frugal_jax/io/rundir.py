@@ -1,6 +1,7 @@
 """Run directories: atomic JSON files, the training curve, and resume rules.
 
-A run directory holds ``run.json`` (a marker: format and creation time),
+A run directory holds ``run.json`` (a marker: format, creation time and the
+software and machine it was made with, :func:`environment`),
 ``config.json``, ``metrics.json``, ``curve.csv`` (step, seconds, loss terms,
 test PSNR), renders, depth maps, meshes and checkpoints. Creating a run in a
 folder that already holds files is refused unless the caller says whether
@@ -16,9 +17,11 @@ import io
 import json
 import math
 import os
+import platform
 import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +32,7 @@ __all__ = [
     "RunDir",
     "RunDirError",
     "atomic_write_bytes",
+    "environment",
     "fsync_dir",
     "read_curve",
     "read_json",
@@ -39,6 +43,8 @@ __all__ = [
 
 RUN_MARKER = "run.json"
 RUN_FORMAT = "frugal_jax.run"
+#: The packages whose versions :func:`environment` records.
+ENV_PACKAGES = ("frugal_jax", "jax", "jaxlib", "equinox", "optax", "numpy", "scipy")
 
 
 class RunDirError(ValueError):
@@ -81,6 +87,37 @@ def to_jsonable(obj: Any) -> Any:
         arr = np.asarray(obj)
         return to_jsonable(arr.item()) if arr.ndim == 0 else to_jsonable(arr.tolist())
     raise TypeError(f"to_jsonable: no JSON form for {type(obj).__name__}: {obj!r:.80}")
+
+
+def environment() -> dict:
+    """The software and machine a run is made with: Python, :data:`ENV_PACKAGES` (None where one is not
+    installed), the OS, the CPU and the core count, and JAX's backend and device kind.
+
+    A training's floating-point path can change with the machine or a package version, and a hash-grid
+    field can then land in another minimum: written to ``run.json``, this says which runs to compare."""
+    import jax  # the run itself imports it anyway; this module otherwise needs only NumPy
+
+    def version(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return None
+
+    return {"python": platform.python_version(), "packages": {name: version(name) for name in ENV_PACKAGES},
+            "os": platform.platform(), "machine": platform.machine(), "cpu": cpu_model(), "cores": os.cpu_count(),
+            "backend": jax.default_backend(), "device": jax.devices()[0].device_kind}
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (Linux), else what :func:`platform.processor` says."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def fsync_dir(folder: str | os.PathLike) -> None:
@@ -371,7 +408,8 @@ class RunDir:
         run = cls(path, resumed=resumed)
         if not resumed:
             now = datetime.datetime.now(datetime.timezone.utc).isoformat()
-            write_json(path / RUN_MARKER, {"format": RUN_FORMAT, "version": 1, "created": now})
+            write_json(path / RUN_MARKER, {"format": RUN_FORMAT, "version": 1, "created": now,
+                                           "environment": environment()})
         if config is not None:
             run.write_config(config)
         return run

@@ -88,6 +88,16 @@ def test_rundir_files(tmp_path):
     assert json.loads((run.path / "metrics.json").read_text()) == {"psnr": 25.0}
 
 
+def test_run_marker_records_the_environment(tmp_path):
+    import jax
+    import platform
+
+    env = json.loads((RunDir.create(tmp_path / "r").path / "run.json").read_text())["environment"]
+    assert env["packages"]["jax"] == jax.__version__ and env["packages"]["numpy"] == np.__version__
+    assert env["python"] == platform.python_version() and env["cores"] == os.cpu_count()
+    assert env["backend"] == jax.default_backend() and isinstance(env["cpu"], str)
+
+
 def test_curve_writes_fixed_header_and_empty_cells(tmp_path):
     run = RunDir.create(tmp_path / "r")
     with run.curve(["total", "rgb"]) as curve:
