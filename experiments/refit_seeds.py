@@ -10,8 +10,9 @@ on each choice of rays:
 
 * ``refit split``: the rays the split keeps (:meth:`frugal_jax.methods.waveplanes.PlaneRun.kept_rays`);
 * ``exact masks``: the training rays the exact scene shows free of moving content;
-* with ``--choices``, any other choice of ``refit_outline.py`` (:data:`refit_outline.CHOICES`), e.g. ``refit
-  split less moving rays``: what the moving rays the split keeps cost, over the seeds.
+* with ``--choices``, any other choice of ``refit_outline.py`` (:data:`refit_outline.CHOICES` and
+  :data:`refit_outline.MORE_CHOICES`), e.g. ``refit split less moving rays``: what the moving rays the split
+  keeps cost, over the seeds; ``refit split, disagreement test``: the split with its disagreement test on.
 
 It scores the 20 test views as ``refit_capacity.py`` does, one row per refit, then gives per run and
 choice the mean and the range over the seeds, and the split's mean minus the exact masks' mean. Writes
@@ -21,6 +22,7 @@ default).
     python experiments/refit_seeds.py
     python experiments/refit_seeds.py --runs experiments/results/static_split_seed1/runs/dynamic-hp-2000 \\
         --choices "refit split less moving rays" --table refit_seeds_less_moving.md
+    python experiments/refit_seeds.py --choices "refit split, disagreement test" --table refit_seeds_disagree.md
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ import numpy as np
 
 from bench_static_split import free_rays, opened_run, refit_scorer
 from refit_capacity import BOX, HIGH_CONTRAST, score_cells
-from refit_outline import CHOICES as ALL_CHOICES
+from refit_outline import CHOICES as OUTLINE_CHOICES
+from refit_outline import MORE_CHOICES
 from refit_outline import RUNS, rays_of
 
 CHOICES = ("refit split", "exact masks")
@@ -86,7 +89,7 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", nargs="+", default=RUNS, help="finished 2000-step HP runs of the built-in dynamic scene")
     p.add_argument("--seeds", nargs="+", type=int, default=SEEDS, help="refit seeds")
-    p.add_argument("--choices", nargs="+", default=CHOICES, choices=ALL_CHOICES, help="choices of training rays")
+    p.add_argument("--choices", nargs="+", default=CHOICES, choices=OUTLINE_CHOICES + MORE_CHOICES, help="choices of training rays")
     p.add_argument("--out", default="experiments/results/static_split")
     p.add_argument("--table", default="refit_seeds.md", help="file name of the table in --out")
     args = p.parse_args(argv)

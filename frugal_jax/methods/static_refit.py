@@ -15,8 +15,10 @@ agrees with the other images that see the point where the static field's ray end
 (:func:`~.view_agreement.agreeing_rays`). A pixel on the outline of moving content mixes it with what
 lies behind, and the full field's outline is off by a pixel or so: the weight test keeps some such
 rays (100 to 300 of the 205k training rays on the built-in scene, most on the slab where the spinning
-box stands). The optional outline test (:func:`outline_mismatch`) drops the kept rays next to a
-dropped one whose colour the full field does not reproduce. Starting from
+box stands). The optional disagreement test (:func:`disagreeing_edges`) drops the kept rays next to a
+dropped one whose colour disagrees with the other images that see where the full field's ray ends;
+the optional outline test (:func:`outline_mismatch`) those whose colour the full field does not
+reproduce. Starting from
 the masked median field, :func:`refit_static` trains the space planes and the decoder on the kept
 rays, with the moving voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
 The rays through the moving voxels at the times the content is elsewhere are among them: they
@@ -42,7 +44,7 @@ from ..render.volume import RenderSettings, render_counts, render_rays
 from ..train.sharding import random_batch
 from ..train.state import init_state, make_train_step
 from .tensorf import grown_budgets, render_image_rays
-from .view_agreement import ImageRays, agreeing_rays
+from .view_agreement import ImageRays, agreeing_rays, median_mismatch
 
 #: Refit defaults: steps, Adam's learning rate (cosine decay to 0), and the largest weight a kept ray
 #: may put inside the moving voxels.
@@ -66,7 +68,8 @@ def weight_in_voxels(field, grid: OccupancyGrid | None, rays: dict, settings: Re
 def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings,
                chunk: int, *, max_weight: float = REFIT_MAX_WEIGHT, layout: ImageRays | None = None,
                agree_mse: float | None = AGREE_MSE, agree_tol: float = AGREE_TOL,
-               agree_rounds: int = AGREE_ROUNDS, outline_mse: float | None = None) -> np.ndarray:
+               agree_rounds: int = AGREE_ROUNDS, disagree_mse: float | None = None,
+               outline_mse: float | None = None) -> np.ndarray:
     """(M,) bool: the ``rays`` (origins, directions, rgb, times) that see only still content (module docs).
 
     The weight test keeps the rays that put at most ``max_weight`` of their weight in ``static.removed``
@@ -75,9 +78,10 @@ def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: di
     see the point at which ``static``'s ray ends (:func:`.view_agreement.agreeing_rays`, ``agree_tol``
     in spacings of the removed voxels' grid), the views being the kept rays that end in ``full``. Each
     of ``agree_rounds`` rounds judges every dropped ray again, with the rays kept by the last round
-    among the views. ``agree_mse=None`` turns the agreement off. Then, with ``outline_mse``, the outline
-    test (:func:`outline_mismatch`) drops the kept rays next to a dropped one whose colour ``full`` does
-    not reproduce within that MSE."""
+    among the views. ``agree_mse=None`` turns the agreement off. Then, with ``disagree_mse``, the
+    disagreement test (:func:`disagreeing_edges`, ``agree_tol`` again) drops the kept rays next to a
+    dropped one whose colour is more than that MSE from the other views'; with ``outline_mse``, the
+    outline test (:func:`outline_mismatch`) those whose colour ``full`` does not reproduce within it."""
     if agree_rounds < 1:
         raise ValueError(f"agree_rounds must be at least 1, got {agree_rounds}")
     if layout is not None and len(rays["rgb"]) != layout.n_rays:
@@ -89,6 +93,8 @@ def still_rays(full, static: MaskedDensity, grid: OccupancyGrid | None, rays: di
     if agree_mse is not None:
         keep = agreed_again(keep, full_out, static, grid, rays, settings, chunk, layout, agree_mse, agree_tol,
                             agree_rounds)
+    if disagree_mse is not None:
+        keep &= ~disagreeing_edges(keep, full_out, rays, layout, agree_tol * removed_spacing(static), disagree_mse)
     if outline_mse is not None:
         keep &= ~outline_mismatch(full, grid, rays, settings, chunk, keep, layout, outline_mse)
     return keep
@@ -103,8 +109,7 @@ def agreed_again(weighed, full_out: dict, static: MaskedDensity, grid, rays: dic
     out = render_image_rays(static, grid, o, d, settings, chunk, np.asarray(rays["times"])[dropped])
     ends = out["opacity"] > 0.5
     candidates, points = dropped[ends], o[ends] + d[ends] * out["depth"][ends, None]
-    box = np.asarray(static.removed.aabb)
-    spacing = float((box[1] - box[0]).max()) / (static.removed.mask.shape[0] - 1)
+    spacing = removed_spacing(static)
     keep = weighed
     for _ in range(agree_rounds):
         agree = agreeing_rays(candidates, points, layout, keep & (full_out["opacity"] > 0.5), full_out["depth"],
@@ -112,6 +117,32 @@ def agreed_again(weighed, full_out: dict, static: MaskedDensity, grid, rays: dic
         keep = weighed.copy()
         keep[candidates[agree]] = True
     return keep
+
+
+def removed_spacing(static: MaskedDensity) -> float:
+    """The spacing of the grid of ``static``'s removed voxels (its box's largest side over N - 1)."""
+    box = np.asarray(static.removed.aabb)
+    return float((box[1] - box[0]).max()) / (static.removed.mask.shape[0] - 1)
+
+
+def disagreeing_edges(keep, full_out: dict, rays: dict, layout: ImageRays, tol: float, max_mse: float) -> np.ndarray:
+    """(M,) bool: the ``keep`` rays next to a dropped one in their image (:meth:`.ImageRays.next_to`) whose
+    colour is more than ``max_mse`` (mean squared over the channels) from the median of at least two other
+    images that see the point where the full field's ray ends (``full_out``: :func:`weight_in_voxels`;
+    :func:`~.view_agreement.median_mismatch`, the views being the kept rays that end in the full field,
+    within ``tol`` of the point).
+
+    A pixel on the outline of moving content can show some of it while the full field puts no weight in the
+    moving voxels along its ray: the other images see only what lies behind at that point."""
+    ends = full_out["opacity"] > 0.5
+    edge = np.flatnonzero(keep & ends & layout.next_to(~keep))
+    drop = np.zeros(len(keep), bool)
+    if len(edge):
+        o, d = (np.asarray(rays[k])[edge] for k in ("origins", "directions"))
+        points = o + d * full_out["depth"][edge, None]
+        mse = median_mismatch(edge, points, layout, keep & ends, full_out["depth"], np.asarray(rays["rgb"]), tol=tol)
+        drop[edge[np.nan_to_num(mse, nan=-np.inf) > max_mse]] = True
+    return drop
 
 
 def outline_mismatch(full, grid, rays: dict, settings: RenderSettings, chunk: int, keep, layout: ImageRays,

@@ -88,11 +88,12 @@ def view_colours(points, own_view, layout: ImageRays, usable, ends, rgb, tol: fl
     return out
 
 
-def agreeing_rays(candidates, points, layout: ImageRays, usable, ends, rgb, *, tol: float, max_mse: float,
-                  min_views: int = 2, chunk: int = 16384) -> np.ndarray:
-    """(C,) bool: which ``candidates`` (indices into the ray table ``layout`` describes), ending at ``points``
-    (C, 3), agree with the other images that see those points (module docs). ``usable`` (M,) bool marks
-    the rays that may serve as views, ``ends`` (M,) where each ray ends (distance along its unit
+def median_mismatch(candidates, points, layout: ImageRays, usable, ends, rgb, *, tol: float, min_views: int = 2,
+                    chunk: int = 16384) -> np.ndarray:
+    """(C,) float: the colour MSE (mean over the channels) of each of ``candidates`` (indices into the ray
+    table ``layout`` describes), ending at ``points`` (C, 3), to the channel-wise median of the other images
+    that see those points (:func:`view_colours`); NaN where fewer than ``min_views`` do. ``usable`` (M,) bool
+    marks the rays that may serve as views, ``ends`` (M,) where each ray ends (distance along its unit
     direction) and ``rgb`` (M, 3) the rays' colours."""
     candidates = np.asarray(candidates, np.int64)
     usable, ends, rgb = np.asarray(usable, bool), np.asarray(ends, np.float64), np.asarray(rgb, np.float32)
@@ -103,13 +104,21 @@ def agreeing_rays(candidates, points, layout: ImageRays, usable, ends, rgb, *, t
         raise ValueError(f"points must be ({len(candidates)}, 3), one per candidate, got {np.shape(points)}")
     if min_views < 1:
         raise ValueError(f"min_views must be at least 1, got {min_views}")
-    agree = np.zeros(len(candidates), bool)
+    mse = np.full(len(candidates), np.nan)
     own = candidates // (layout.height * layout.width)
     for s in range(0, len(candidates), chunk):
         part = slice(s, s + chunk)
         seen = view_colours(points[part], own[part], layout, usable, ends, rgb, tol)
         enough = np.isfinite(seen[..., 0]).sum(1) >= min_views
         median = np.nanmedian(seen[enough], axis=1)
-        mse = np.mean((rgb[candidates[part][enough]] - median) ** 2, axis=-1)
-        agree[np.flatnonzero(enough) + s] = mse <= max_mse
-    return agree
+        mse[np.flatnonzero(enough) + s] = np.mean((rgb[candidates[part][enough]] - median) ** 2, axis=-1)
+    return mse
+
+
+def agreeing_rays(candidates, points, layout: ImageRays, usable, ends, rgb, *, tol: float, max_mse: float,
+                  min_views: int = 2, chunk: int = 16384) -> np.ndarray:
+    """(C,) bool: which ``candidates`` (indices into the ray table ``layout`` describes), ending at ``points``
+    (C, 3), agree with the other images that see those points (module docs): at least ``min_views`` see
+    them and the colour is within ``max_mse`` of their median (:func:`median_mismatch`, same arguments)."""
+    mse = median_mismatch(candidates, points, layout, usable, ends, rgb, tol=tol, min_views=min_views, chunk=chunk)
+    return np.nan_to_num(mse, nan=np.inf) <= max_mse

@@ -100,6 +100,7 @@ class WavePlanesConfig:
     refit_agree_mse: float | None = AGREE_MSE  # None: no ray the weight test drops is kept again
     refit_agree_tol: float = AGREE_TOL
     refit_agree_rounds: int = AGREE_ROUNDS
+    refit_disagree_mse: float | None = None  # None: no disagreement test (static_refit.disagreeing_edges)
     refit_outline_mse: float | None = None  # None: no outline test (static_refit.outline_mismatch)
     refit_plane_tv: float | None = None  # None: the run's plane_tv
     eval_chunk: int = 4096
@@ -375,7 +376,7 @@ class PlaneRun:
     def kept_rays(self, **changes) -> np.ndarray:
         """(M,) bool, one per training ray (``self.rays``): those that see only still content, on which the refit
         split trains (:func:`frugal_jax.methods.static_refit.still_rays` with the config's ``refit_*`` settings:
-        the weight test, the agreement with the other views, the outline test). ``changes``: config settings
+        the weight test, the agreement with the other views, the disagreement and outline tests). ``changes``: config settings
         for this call only, as for :meth:`refit`."""
         self._require_dynamic("kept_rays")
         cfg = dataclasses.replace(self.cfg, **changes)
@@ -384,7 +385,7 @@ class PlaneRun:
                           cfg.eval_chunk, max_weight=cfg.refit_max_weight,
                           layout=ImageRays.of(self.scene, self.scene.train_ids), agree_mse=cfg.refit_agree_mse,
                           agree_tol=cfg.refit_agree_tol, agree_rounds=cfg.refit_agree_rounds,
-                          outline_mse=cfg.refit_outline_mse)
+                          disagree_mse=cfg.refit_disagree_mse, outline_mse=cfg.refit_outline_mse)
 
     def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False, **changes):
         """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part (or of ``static``, a

@@ -158,6 +158,11 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
     expected = agreed.copy()
     expected[outline[0]] = False
     np.testing.assert_array_equal(outlined, expected)
+    # the disagreement test drops that pixel too: the other images see the slab's colour where its ray ends in
+    # the full field; every other pixel next to the cube's agrees with them
+    disagreed = still_rays(full, static, None, mixed, SETTINGS, 144, layout=layout, disagree_mse=1e-3)
+    np.testing.assert_array_equal(disagreed, expected)
+    np.testing.assert_array_equal(still_rays(*args, layout=layout, disagree_mse=1e-3), agreed)
     with pytest.raises(ValueError, match="agree_rounds"):
         still_rays(*args, layout=layout, agree_rounds=0)
     with pytest.raises(ValueError, match="the layout describes 432 rays, the ray table has 576"):
