@@ -151,8 +151,8 @@ def main(argv=None) -> None:
     tensorf_run = train(root, "tensorf", args.steps)
     by_seed = {seed: json.loads((run / "metrics.json").read_text()) for seed, run in n2m_runs.items()}
     write_seed_table(seed_rows(by_seed), root)
-    n2m_run = n2m_runs[median_seed(by_seed)]
-    n2m = by_seed[median_seed(by_seed)]
+    middle = median_seed(by_seed)
+    n2m_run, n2m = n2m_runs[middle], by_seed[middle]
     tensorf = json.loads((tensorf_run / "metrics.json").read_text())
     tensorf_mesh = export(tensorf_run, 128)
     write_tables(stage_rows(n2m, tensorf, tensorf_mesh), n2m, root)
