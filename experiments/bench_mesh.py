@@ -91,7 +91,8 @@ def write_seed_table(rows: list[dict], out: Path) -> None:
     lines = ["| seed | volume PSNR (dB) | baked mesh PSNR (dB) | dPSNR vs volume | faces | Chamfer to GT | train s |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {'median' if r['seed'] is None else r['seed']} | {r['psnr']:.2f} | {r['mesh_psnr_baked']:.2f} | "
+        seed = "median" if r["seed"] is None else r["seed"]
+        lines.append(f"| {seed} | {r['psnr']:.2f} | {r['mesh_psnr_baked']:.2f} | "
                      f"{r['mesh_psnr_baked'] - r['psnr']:+.2f} | {r['mesh_faces']:.0f} | {r['chamfer_refined']:.4f} | "
                      f"{r['train_seconds']:.1f} |")
     (out / "seeds.md").write_text("\n".join(lines) + "\n")

@@ -89,7 +89,8 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", nargs="+", default=RUNS, help="finished 2000-step HP runs of the built-in dynamic scene")
     p.add_argument("--seeds", nargs="+", type=int, default=SEEDS, help="refit seeds")
-    p.add_argument("--choices", nargs="+", default=CHOICES, choices=OUTLINE_CHOICES + MORE_CHOICES, help="choices of training rays")
+    p.add_argument("--choices", nargs="+", default=CHOICES, choices=OUTLINE_CHOICES + MORE_CHOICES,
+                   help="choices of training rays")
     p.add_argument("--out", default="experiments/results/static_split")
     p.add_argument("--table", default="refit_seeds.md", help="file name of the table in --out")
     args = p.parse_args(argv)

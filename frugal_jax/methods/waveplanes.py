@@ -376,8 +376,8 @@ class PlaneRun:
     def kept_rays(self, **changes) -> np.ndarray:
         """(M,) bool, one per training ray (``self.rays``): those that see only still content, on which the refit
         split trains (:func:`frugal_jax.methods.static_refit.still_rays` with the config's ``refit_*`` settings:
-        the weight test, the agreement with the other views, the disagreement and outline tests). ``changes``: config settings
-        for this call only, as for :meth:`refit`."""
+        the weight test, the agreement with the other views, the disagreement and outline tests). ``changes``:
+        config settings for this call only, as for :meth:`refit`."""
         self._require_dynamic("kept_rays")
         cfg = dataclasses.replace(self.cfg, **changes)
         full, median, _, moving = self.moving_content()
