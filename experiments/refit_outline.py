@@ -18,8 +18,9 @@ static planes on three choices of rays and scores the 20 test views as ``refit_c
 * ``exact masks``: the training rays the exact scene shows free of moving content (the best any choice
   of rays can do).
 
-``rays_of`` also gives ``refit split, disagreement test`` (``refit_disagree_mse`` = :data:`DISAGREE_MSE`),
-which ``refit_seeds.py --choices`` refits.
+``rays_of`` also gives ``refit split, disagreement test`` (``refit_disagree_mse`` = :data:`DISAGREE_MSE`)
+and ``refit split, residual round`` (``refit_residual_rounds`` = 1: the split's rays revised by a refit on
+them), which ``refit_seeds.py --choices`` refits.
 
 Beside the scores it counts, against the exact masks, the kept rays that show moving content and the
 rays of still content that are dropped. Writes ``<out>/refit_outline.md`` (about 30 minutes per run on
@@ -49,7 +50,7 @@ OUTLINE_MSE = 3e-4
 DISAGREE_MSE = 1e-3
 CHOICES = ("refit split", "refit split, outline test", "refit split less moving rays", "exact masks")
 #: Choices ``rays_of`` also knows, which this script does not refit by default (``refit_seeds.py --choices``).
-MORE_CHOICES = ("refit split, disagreement test",)
+MORE_CHOICES = ("refit split, disagreement test", "refit split, residual round")
 
 
 def rays_of(trained, free, choice: str) -> tuple[np.ndarray, dict]:
@@ -58,7 +59,8 @@ def rays_of(trained, free, choice: str) -> tuple[np.ndarray, dict]:
     if choice == "exact masks":
         return free, {}
     changes = {"refit_outline_mse": OUTLINE_MSE if choice.endswith("outline test") else None,
-               "refit_disagree_mse": DISAGREE_MSE if choice.endswith("disagreement test") else None}
+               "refit_disagree_mse": DISAGREE_MSE if choice.endswith("disagreement test") else None,
+               "refit_residual_rounds": int(choice.endswith("residual round"))}
     keep = trained.kept_rays(**changes)
     return (keep & free if choice.endswith("less moving rays") else keep), changes
 

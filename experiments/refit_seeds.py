@@ -12,17 +12,20 @@ on each choice of rays:
 * ``exact masks``: the training rays the exact scene shows free of moving content;
 * with ``--choices``, any other choice of ``refit_outline.py`` (:data:`refit_outline.CHOICES` and
   :data:`refit_outline.MORE_CHOICES`), e.g. ``refit split less moving rays``: what the moving rays the split
-  keeps cost, over the seeds; ``refit split, disagreement test``: the split with its disagreement test on.
+  keeps cost, over the seeds; ``refit split, disagreement test``: the split with its disagreement test on;
+  ``refit split, residual round``: the split's rays revised by a refit on them.
 
 It scores the 20 test views as ``refit_capacity.py`` does, one row per refit, then gives per run and
-choice the mean and the range over the seeds, and the split's mean minus the exact masks' mean. Writes
+choice the mean and the range over the seeds, and the split's mean minus the exact masks' mean, and per
+run and choice the kept rays that show moving content and the rays of still content dropped. Writes
 ``<out>/<table>`` (default ``refit_seeds.md``) after every refit (about 7 minutes a refit on 2 cores: 12 by
-default).
+default; a residual round refits once more to choose the rays).
 
     python experiments/refit_seeds.py
     python experiments/refit_seeds.py --runs experiments/results/static_split_seed1/runs/dynamic-hp-2000 \\
         --choices "refit split less moving rays" --table refit_seeds_less_moving.md
     python experiments/refit_seeds.py --choices "refit split, disagreement test" --table refit_seeds_disagree.md
+    python experiments/refit_seeds.py --choices "refit split, residual round" --table refit_seeds_residual.md
 """
 
 from __future__ import annotations
@@ -75,13 +78,16 @@ def summary_lines(scores: dict) -> list[str]:
     return lines
 
 
-def write(out: Path, rows: list[str], scores: dict, seeds) -> None:
-    """The table file ``out`` with the refits so far."""
+def write(out: Path, rows: list[str], scores: dict, seeds, counts: list[str]) -> None:
+    """The table file ``out`` with the refits so far and ``counts``, a row per choice of rays refitted."""
     lines = [f"The static planes of trainings of the 2000-step HP run refitted with refit seeds {list(seeds)} on "
              "choices of training rays. Absent %: colour / depth. `refit s`: wall-clock seconds on 2 cores.", "",
              "| seed | test PSNR | rays | refit seed | refit s | still PSNR vs exact | absent % | "
              f"{BOX}: absent % | absent % (colour), contrast {HIGH_CONTRAST:g} and more (pixels) |",
-             "|" + "---|" * 9, *rows, "", "Mean (range) over the refit seeds:", "", *summary_lines(scores)]
+             "|" + "---|" * 9, *rows, "", "Mean (range) over the refit seeds:", "", *summary_lines(scores), "",
+             "The rays against the exact masks: `moving kept`: kept rays that show moving content, `still dropped`: "
+             "rays of still content left out.", "", "| seed (test PSNR) | rays | kept % | moving kept | still dropped |",
+             "|---|---|---|---|---|", *counts]
     out.write_text("\n".join(lines) + "\n")
 
 
@@ -95,7 +101,7 @@ def main(argv=None) -> None:
     p.add_argument("--table", default="refit_seeds.md", help="file name of the table in --out")
     args = p.parse_args(argv)
     out = Path(args.out) / args.table
-    rows, scores = [], {}
+    rows, scores, counts = [], {}, []
     for run in map(Path, args.runs):
         trained, exact = opened_run(run, "train it first (see refit_outline.py's docs)")
         psnr = json.loads((run / "metrics.json").read_text())["psnr"]
@@ -103,6 +109,8 @@ def main(argv=None) -> None:
         score = refit_scorer(trained, exact, BOX, HIGH_CONTRAST)
         for choice in args.choices:
             keep, changes = rays_of(trained, free, choice)
+            counts.append(f"| {trained.cfg.seed} ({psnr:.2f}) | {choice} | {100 * keep.mean():.1f} | "
+                          f"{int((keep & ~free).sum())} | {int((free & ~keep).sum())} |")
             for seed in args.seeds:
                 t0 = time.perf_counter()
                 field = trained.refit(keep=keep, progress=True, seed=seed, **changes)
@@ -112,7 +120,7 @@ def main(argv=None) -> None:
                 rows.append(f"| {trained.cfg.seed} | {psnr:.2f} | {choice} | {seed} | {seconds:.0f} | "
                             f"{score_cells(s)} |")
                 print(rows[-1], flush=True)
-                write(out, rows, scores, args.seeds)
+                write(out, rows, scores, args.seeds, counts)
     print(out.read_text())
 
 

@@ -18,7 +18,9 @@ rays (100 to 300 of the 205k training rays on the built-in scene, most on the sl
 box stands). The optional disagreement test (:func:`disagreeing_edges`) drops the kept rays next to a
 dropped one whose colour disagrees with the other images that see where the full field's ray ends;
 the optional outline test (:func:`outline_mismatch`) those whose colour the full field does not
-reproduce. Starting from
+reproduce. The optional residual round (:func:`residual_round`) asks a first refit instead, which cannot
+render moving content: it drops the kept rays next to a dropped one whose colour it misses, and keeps
+again the dropped rays whose colour it reproduces. Starting from
 the masked median field, :func:`refit_static` trains the space planes and the decoder on the kept
 rays, with the moving voxels kept empty and the space-time planes fixed (constant in time, so the result stays static).
 The rays through the moving voxels at the times the content is elsewhere are among them: they
@@ -52,6 +54,9 @@ REFIT_STEPS, REFIT_LR, REFIT_MAX_WEIGHT = 1500, 1e-2, 0.05
 #: A dropped ray agreeing with the other views is kept again: largest colour MSE to their median, how
 #: far (in spacings of the moving voxels' grid) a view's ray may end from the point, and rounds.
 AGREE_MSE, AGREE_TOL, AGREE_ROUNDS = 1e-3, 2.0, 2
+#: The residual round (:func:`residual_round`): the colour MSE of a first refit above which a kept ray next to
+#: a dropped one is dropped, and the one within which a dropped ray is kept again.
+RESIDUAL_DROP, RESIDUAL_ADMIT = 1e-3, 1e-4
 
 
 def weight_in_voxels(field, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings, voxels: OccupancyGrid,
@@ -160,6 +165,34 @@ def outline_mismatch(full, grid, rays: dict, settings: RenderSettings, chunk: in
         out = render_image_rays(full, grid, o, d, settings, chunk, t)
         mismatch[edge] = np.mean((np.clip(out["rgb"], 0.0, 1.0) - rgb) ** 2, axis=-1) > max_mse
     return mismatch
+
+
+def residual_round(keep, refitted, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings, chunk: int,
+                   layout: ImageRays, *, drop_mse: float | None = RESIDUAL_DROP,
+                   admit_mse: float | None = RESIDUAL_ADMIT) -> np.ndarray:
+    """(M,) bool: ``keep`` (one per ray of ``rays``, whole training images of ``layout``) revised by the colour
+    MSE (mean squared over the channels, colours clipped to [0, 1]) of ``refitted``, the static field refitted
+    on ``keep``, rendered along every ray: the kept rays next to a dropped one (:meth:`.ImageRays.next_to`)
+    that it misses by more than ``drop_mse`` are dropped, and the dropped rays it reproduces within
+    ``admit_mse`` are kept again. ``None`` turns either half off.
+
+    The refitted field holds no moving content: where a kept ray at the outline of moving content shows some
+    of it, the field renders what lies behind and misses the ray's colour. A still ray the weight test drops
+    beside the moving content shows what the other images taught the field there, and the field reproduces
+    it. Inside the still content away from the outline, a miss is the field's own error: those rays stay."""
+    keep = np.asarray(keep, bool)
+    if keep.shape != (layout.n_rays,) or len(rays["rgb"]) != layout.n_rays:
+        raise ValueError(f"the layout describes {layout.n_rays} rays, got {keep.shape[0]} verdicts and "
+                         f"{len(rays['rgb'])} rays")
+    out = render_image_rays(refitted, grid, np.asarray(rays["origins"]), np.asarray(rays["directions"]), settings,
+                            chunk, np.asarray(rays["times"]))
+    mse = np.mean((np.clip(out["rgb"], 0.0, 1.0) - np.asarray(rays["rgb"])) ** 2, axis=-1)
+    revised = keep.copy()
+    if drop_mse is not None:
+        revised &= ~(layout.next_to(~keep) & (mse > drop_mse))
+    if admit_mse is not None:
+        revised |= ~keep & (mse <= admit_mse)
+    return revised
 
 
 def space_labels(field: MaskedDensity):

@@ -37,8 +37,8 @@ from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
-from .static_refit import (AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, refit_static,
-                           still_rays)
+from .static_refit import (AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, RESIDUAL_ADMIT,
+                           RESIDUAL_DROP, refit_static, residual_round, still_rays)
 from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
 from .view_agreement import ImageRays
 
@@ -102,6 +102,9 @@ class WavePlanesConfig:
     refit_agree_rounds: int = AGREE_ROUNDS
     refit_disagree_mse: float | None = None  # None: no disagreement test (static_refit.disagreeing_edges)
     refit_outline_mse: float | None = None  # None: no outline test (static_refit.outline_mismatch)
+    refit_residual_rounds: int = 0  # rounds of static_refit.residual_round, each after a refit (0: none)
+    refit_residual_drop: float | None = RESIDUAL_DROP
+    refit_residual_admit: float | None = RESIDUAL_ADMIT
     refit_plane_tv: float | None = None  # None: the run's plane_tv
     eval_chunk: int = 4096
     seed: int = 0
@@ -109,6 +112,8 @@ class WavePlanesConfig:
 
     def __post_init__(self):
         check_static_split(self.static_split)
+        if self.refit_residual_rounds < 0:
+            raise ValueError(f"refit_residual_rounds must be 0 or more, got {self.refit_residual_rounds}")
 
     @classmethod
     def for_scene(cls, scene: Scene, steps: int | None = None, preset: str = "paper", **overrides):
@@ -373,19 +378,27 @@ class PlaneRun:
             self._refit = (params, settings, self.refit(progress=progress))
         return self._refit[2]
 
-    def kept_rays(self, **changes) -> np.ndarray:
+    def kept_rays(self, progress: bool = False, **changes) -> np.ndarray:
         """(M,) bool, one per training ray (``self.rays``): those that see only still content, on which the refit
         split trains (:func:`frugal_jax.methods.static_refit.still_rays` with the config's ``refit_*`` settings:
-        the weight test, the agreement with the other views, the disagreement and outline tests). ``changes``:
-        config settings for this call only, as for :meth:`refit`."""
+        the weight test, the agreement with the other views, the disagreement and outline tests), then revised by
+        ``refit_residual_rounds`` residual rounds (:func:`~frugal_jax.methods.static_refit.residual_round`), each
+        of a refit on the rays kept so far (minutes each on a CPU; ``progress``: its bar). ``changes``: config
+        settings for this call only, as for :meth:`refit`."""
         self._require_dynamic("kept_rays")
         cfg = dataclasses.replace(self.cfg, **changes)
         full, median, _, moving = self.moving_content()
-        return still_rays(full, MaskedDensity.from_voxels(median, moving), self.grid, self.rays, self.settings,
-                          cfg.eval_chunk, max_weight=cfg.refit_max_weight,
-                          layout=ImageRays.of(self.scene, self.scene.train_ids), agree_mse=cfg.refit_agree_mse,
-                          agree_tol=cfg.refit_agree_tol, agree_rounds=cfg.refit_agree_rounds,
-                          disagree_mse=cfg.refit_disagree_mse, outline_mse=cfg.refit_outline_mse)
+        layout = ImageRays.of(self.scene, self.scene.train_ids)
+        keep = still_rays(full, MaskedDensity.from_voxels(median, moving), self.grid, self.rays, self.settings,
+                          cfg.eval_chunk, max_weight=cfg.refit_max_weight, layout=layout,
+                          agree_mse=cfg.refit_agree_mse, agree_tol=cfg.refit_agree_tol,
+                          agree_rounds=cfg.refit_agree_rounds, disagree_mse=cfg.refit_disagree_mse,
+                          outline_mse=cfg.refit_outline_mse)
+        for _ in range(cfg.refit_residual_rounds):
+            first = self.refit(keep=keep, progress=progress, **changes)
+            keep = residual_round(keep, first, self.grid, self.rays, self.settings, cfg.eval_chunk, layout,
+                                  drop_mse=cfg.refit_residual_drop, admit_mse=cfg.refit_residual_admit)
+        return keep
 
     def refit(self, rays: dict | None = None, keep=None, static=None, progress: bool = False, **changes):
         """:func:`frugal_jax.methods.static_refit.refit_static` of this run's median part (or of ``static``, a
@@ -403,7 +416,7 @@ class PlaneRun:
             raise ValueError(f"the refit's start field spans {np.asarray(static.aabb).tolist()}, the run's box is "
                              f"{np.asarray(median.aabb).tolist()}: its moving voxels would land elsewhere")
         if rays is None and keep is None:
-            keep = self.kept_rays(**changes)
+            keep = self.kept_rays(progress=progress, **changes)
         plane_tv = cfg.plane_tv if cfg.refit_plane_tv is None else cfg.refit_plane_tv
         field, _ = refit_static(median if static is None else static, full, moving, self.grid,
                                 self.rays if rays is None else rays, self.settings, batch_rays=cfg.batch_rays,

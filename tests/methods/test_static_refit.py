@@ -9,7 +9,7 @@ import pytest
 from frugal_jax.fields.moving import MaskedDensity
 from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, init_planes, time_plane_ids
 from frugal_jax.cameras import intrinsics, look_at, pixel_centers, pixel_rays
-from frugal_jax.methods.static_refit import refit_static, still_rays
+from frugal_jax.methods.static_refit import refit_static, residual_round, still_rays
 from frugal_jax.methods.view_agreement import ImageRays
 from frugal_jax.methods.tensorf import render_image_rays
 from frugal_jax.render.occupancy import dense_points
@@ -119,11 +119,11 @@ class Still(eqx.Module):
         return feat
 
 
-def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
+@pytest.fixture(scope="module")
+def slab():
     """Four 12 x 12 images of the slab, the cube there at t = 0.25: image 0 (t = 0.25) shows no cube, as if
     the full field had invented it; images 1 and 2 see the slab at t = 0.75; image 3 shows the red cube at
-    t = 0.25 from image 0's camera. The weight test drops the rays through the cube in images 0 and 3; the
-    other views agree with image 0's, not with image 3's red."""
+    t = 0.25 from image 0's camera. ``static``: the cube-free field without the cube's voxels."""
     eyes, times, size = ((0.0, 0.0, -3.0), (0.6, 0.2, -3.0), (-0.5, -0.6, -3.0), (0.0, 0.0, -3.0)), (0.25, 0.75, 0.75, 0.25), 12
     k = intrinsics(24.0, 24.0, size / 2, size / 2)
     layout = ImageRays(np.stack([k] * 4), np.stack([look_at(e, (0.0, 0.0, 0.5), up=(0.0, 1.0, 0.0)) for e in eyes]),
@@ -138,6 +138,21 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
                    render_image_rays(full, None, o, d, SETTINGS, 144, t)["rgb"]).astype(np.float32)
     rays = {"origins": o, "directions": d, "rgb": rgb, "times": t}
     static = MaskedDensity.from_voxels(clean, np.abs(np.asarray(dense_points(BOX, (16, 16, 16)))).max(-1) < 0.35)
+    return {"full": full, "static": static, "rays": rays, "layout": layout, "image": image, "size": size}
+
+
+def with_half_red(rays: dict, index: int) -> dict:
+    """``rays`` with the colour of ray ``index`` half red, as if the cube covered half of its pixel."""
+    mixed = dict(rays, rgb=rays["rgb"].copy())
+    mixed["rgb"][index] = 0.5 * (mixed["rgb"][index] + np.float32([1.0, 0.0, 0.0]))
+    return mixed
+
+
+def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with(slab):
+    """The weight test drops the rays through the cube in images 0 and 3; the other views agree with image 0's,
+    not with image 3's red."""
+    full, static, rays, layout, image, size = (slab[k] for k in ("full", "static", "rays", "layout", "image", "size"))
+    o, d, t = rays["origins"], rays["directions"], rays["times"]
     args = (full, static, None, rays, SETTINGS, 144)
     weight = still_rays(*args)
     np.testing.assert_array_equal(weight, still_rays(*args, layout=layout, agree_mse=None))  # the weight test alone
@@ -152,8 +167,7 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
     # dropped; the other kept pixels next to the cube's the full field renders as they are, and they stay
     outline = np.flatnonzero(weight & layout.next_to(~weight) & (image == 3))
     assert len(outline) > 4
-    mixed = dict(rays, rgb=rays["rgb"].copy())
-    mixed["rgb"][outline[0]] = 0.5 * (mixed["rgb"][outline[0]] + np.float32([1.0, 0.0, 0.0]))
+    mixed = with_half_red(rays, outline[0])
     outlined = still_rays(full, static, None, mixed, SETTINGS, 144, layout=layout, outline_mse=1e-3)
     expected = agreed.copy()
     expected[outline[0]] = False
@@ -167,3 +181,26 @@ def test_still_rays_keep_again_the_dropped_rays_the_other_views_agree_with():
         still_rays(*args, layout=layout, agree_rounds=0)
     with pytest.raises(ValueError, match="the layout describes 432 rays, the ray table has 576"):
         still_rays(*args, layout=ImageRays(layout.intrinsics[:3], layout.c2w[:3], size, size))
+
+
+def test_residual_round_drops_the_outline_rays_a_refit_misses_and_keeps_again_those_it_reproduces(slab):
+    """``static`` stands for the first refit: it renders the slab without the cube. Image 0's rays through the
+    cube show the slab, so they are kept again; image 3's show the red cube, which it misses, so they stay
+    dropped; the half-red pixel next to the cube's in image 3 is dropped; a wrong colour away from the cube stays."""
+    static, rays, layout, image = (slab[k] for k in ("static", "rays", "layout", "image"))
+    weight = still_rays(slab["full"], static, None, rays, SETTINGS, 144)
+    outline = np.flatnonzero(weight & layout.next_to(~weight) & (image == 3))
+    inside = np.flatnonzero(image == 1)[0]  # a corner of image 1, where no ray is dropped
+    mixed = with_half_red(with_half_red(rays, outline[0]), inside)
+    revised = residual_round(weight, static, None, mixed, SETTINGS, 144, layout)
+    expected = weight | (image == 0)
+    expected[outline[0]] = False
+    np.testing.assert_array_equal(revised, expected)
+    np.testing.assert_array_equal(residual_round(weight, static, None, mixed, SETTINGS, 144, layout, drop_mse=None),
+                                  weight | (image == 0))
+    drop_only = residual_round(weight, static, None, mixed, SETTINGS, 144, layout, admit_mse=None)
+    np.testing.assert_array_equal(drop_only, weight & (np.arange(len(weight)) != outline[0]))
+    np.testing.assert_array_equal(residual_round(weight, static, None, mixed, SETTINGS, 144, layout, drop_mse=1.0,
+                                                 admit_mse=-1.0), weight)
+    with pytest.raises(ValueError, match="the layout describes 576 rays, got 575 verdicts"):
+        residual_round(weight[1:], static, None, mixed, SETTINGS, 144, layout)

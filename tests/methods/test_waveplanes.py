@@ -17,6 +17,8 @@ from frugal_jax.io import read_curve, read_png
 from frugal_jax.losses.planes import total_plane_tv
 from frugal_jax.metrics.split import depth_absent, moving_left, opaque_depth, own_reference_scores, static_split_scores
 from frugal_jax.methods import waveplanes
+from frugal_jax.methods.static_refit import residual_round
+from frugal_jax.methods.view_agreement import ImageRays
 from frugal_jax.methods.waveplanes import WavePlanesConfig, WavePlanesRun, warmup_cosine
 
 STEPS = 8
@@ -88,6 +90,10 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     monkeypatch.undo()
     assert (seen["outline_mse"], seen["agree_rounds"], seen["agree_mse"]) == (2e-3, 3, run.cfg.refit_agree_mse)
     assert seen["layout"].n_rays == len(run.rays["rgb"]) and run.cfg.refit_outline_mse is None
+    keep = run.kept_rays()  # a residual round revises them by a refit on them (test_static_refit.py tests it)
+    revised = residual_round(keep, run.refit(keep=keep), run.grid, run.rays, run.settings, run.cfg.eval_chunk,
+                             ImageRays.of(run.scene, run.scene.train_ids))
+    np.testing.assert_array_equal(run.kept_rays(refit_residual_rounds=1), revised)
     smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1],
                        refit_plane_tv=1e4)  # the refit's own TV weight, from a given start, for this refit only
     assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
@@ -171,6 +177,8 @@ def test_config_defaults_schedule_and_refusals(scene_dir):
     assert cfg.static_split == "median"
     with pytest.raises(ValueError, match="unknown static split"):
         WavePlanesRun(WavePlanesConfig.for_scene(scene, steps=2, preset="fast", static_split="zero"), scene)
+    with pytest.raises(ValueError, match="refit_residual_rounds must be 0 or more, got -1"):
+        WavePlanesConfig(refit_residual_rounds=-1)
 
 
 def test_split_scores_on_exact_images():
