@@ -86,7 +86,8 @@ def write(out: Path, rows: list[str], scores: dict, seeds, counts: list[str]) ->
              f"{BOX}: absent % | absent % (colour), contrast {HIGH_CONTRAST:g} and more (pixels) |",
              "|" + "---|" * 9, *rows, "", "Mean (range) over the refit seeds:", "", *summary_lines(scores), "",
              "The rays against the exact masks: `moving kept`: kept rays that show moving content, `still dropped`: "
-             "rays of still content left out.", "", "| seed (test PSNR) | rays | kept % | moving kept | still dropped |",
+             "rays of still content left out.", "",
+             "| seed (test PSNR) | rays | kept % | moving kept | still dropped |",
              "|---|---|---|---|---|", *counts]
     out.write_text("\n".join(lines) + "\n")
 
