@@ -160,21 +160,27 @@ def outline_mismatch(full, grid, rays: dict, settings: RenderSettings, chunk: in
     content. The full field, which renders no moving content along it, then misses its colour."""
     edge = np.flatnonzero(keep & layout.next_to(~keep))
     mismatch = np.zeros(len(keep), bool)
-    if len(edge):
-        o, d, t, rgb = (np.asarray(rays[k])[edge] for k in ("origins", "directions", "times", "rgb"))
-        out = render_image_rays(full, grid, o, d, settings, chunk, t)
-        mismatch[edge] = np.mean((np.clip(out["rgb"], 0.0, 1.0) - rgb) ** 2, axis=-1) > max_mse
+    mismatch[edge] = colour_mse(full, grid, rays, settings, chunk, edge) > max_mse
     return mismatch
+
+
+def colour_mse(field, grid, rays: dict, settings: RenderSettings, chunk: int, index: np.ndarray) -> np.ndarray:
+    """(len(index),) the colour MSE (mean squared over the channels, colours clipped to [0, 1]) of ``field``
+    rendered along the rays ``index`` of ``rays`` at their times."""
+    if not len(index):
+        return np.zeros(0, np.float32)
+    o, d, t, rgb = (np.asarray(rays[k])[index] for k in ("origins", "directions", "times", "rgb"))
+    out = render_image_rays(field, grid, o, d, settings, chunk, t)
+    return np.mean((np.clip(out["rgb"], 0.0, 1.0) - rgb) ** 2, axis=-1)
 
 
 def residual_round(keep, refitted, grid: OccupancyGrid | None, rays: dict, settings: RenderSettings, chunk: int,
                    layout: ImageRays, *, drop_mse: float | None = RESIDUAL_DROP,
                    admit_mse: float | None = RESIDUAL_ADMIT) -> np.ndarray:
     """(M,) bool: ``keep`` (one per ray of ``rays``, whole training images of ``layout``) revised by the colour
-    MSE (mean squared over the channels, colours clipped to [0, 1]) of ``refitted``, the static field refitted
-    on ``keep``, rendered along every ray: the kept rays next to a dropped one (:meth:`.ImageRays.next_to`)
-    that it misses by more than ``drop_mse`` are dropped, and the dropped rays it reproduces within
-    ``admit_mse`` are kept again. ``None`` turns either half off.
+    MSE (:func:`colour_mse`) of ``refitted``, the static field refitted on ``keep``: the kept rays next to a
+    dropped one that it misses by more than ``drop_mse`` are dropped (:func:`outline_mismatch` of the refit),
+    and the dropped rays it reproduces within ``admit_mse`` are kept again. ``None`` turns either half off.
 
     The refitted field holds no moving content: where a kept ray at the outline of moving content shows some
     of it, the field renders what lies behind and misses the ray's colour. A still ray the weight test drops
@@ -184,14 +190,12 @@ def residual_round(keep, refitted, grid: OccupancyGrid | None, rays: dict, setti
     if keep.shape != (layout.n_rays,) or len(rays["rgb"]) != layout.n_rays:
         raise ValueError(f"the layout describes {layout.n_rays} rays, got {keep.shape[0]} verdicts and "
                          f"{len(rays['rgb'])} rays")
-    out = render_image_rays(refitted, grid, np.asarray(rays["origins"]), np.asarray(rays["directions"]), settings,
-                            chunk, np.asarray(rays["times"]))
-    mse = np.mean((np.clip(out["rgb"], 0.0, 1.0) - np.asarray(rays["rgb"])) ** 2, axis=-1)
     revised = keep.copy()
     if drop_mse is not None:
-        revised &= ~(layout.next_to(~keep) & (mse > drop_mse))
+        revised &= ~outline_mismatch(refitted, grid, rays, settings, chunk, keep, layout, drop_mse)
     if admit_mse is not None:
-        revised |= ~keep & (mse <= admit_mse)
+        dropped = np.flatnonzero(~keep)
+        revised[dropped[colour_mse(refitted, grid, rays, settings, chunk, dropped) <= admit_mse]] = True
     return revised
 
 

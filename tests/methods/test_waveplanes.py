@@ -83,14 +83,15 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
-    assert run.kept_rays().shape == (len(run.rays["rgb"]),)  # the rays the refit split trains on
+    keep = run.kept_rays()  # the rays the refit split trains on
+    assert keep.shape == (len(run.rays["rgb"]),)
     seen = {}  # the selection settings reach still_rays (tests/methods/test_static_refit.py tests it)
     monkeypatch.setattr(waveplanes, "still_rays", lambda *a, **kw: seen.update(kw) or np.ones(len(a[3]["rgb"]), bool))
     run.kept_rays(refit_outline_mse=2e-3, refit_agree_rounds=3)
     monkeypatch.undo()
     assert (seen["outline_mse"], seen["agree_rounds"], seen["agree_mse"]) == (2e-3, 3, run.cfg.refit_agree_mse)
     assert seen["layout"].n_rays == len(run.rays["rgb"]) and run.cfg.refit_outline_mse is None
-    keep = run.kept_rays()  # a residual round revises them by a refit on them (test_static_refit.py tests it)
+    # a residual round revises them by a refit on them (test_static_refit.py tests it)
     revised = residual_round(keep, run.refit(keep=keep), run.grid, run.rays, run.settings, run.cfg.eval_chunk,
                              ImageRays.of(run.scene, run.scene.train_ids))
     np.testing.assert_array_equal(run.kept_rays(refit_residual_rounds=1), revised)
