@@ -5,7 +5,8 @@ rays that the exact scene shows free of moving content: the best any choice of r
 still fails of the colour test is the static field's reconstruction of what lies behind the moving
 content, which the training frames show rarely. This script refits it again with one setting changed
 at a time, to see whether that reconstruction is limited by the field's size or its smoothness, then
-refits the ``refit`` split itself (the rays it chooses) with the change that helps:
+refits the ``refit`` split itself (the rays it chooses, by the weight and agreement tests alone: as this table
+was made, before the residual round, ``refit_residual_rounds`` = 0) with the change that helps:
 
 * ``none``: the run's refit settings (``refit_steps``, ``refit_lr``, ``plane_tv``), as the bench;
 * ``planes x2``: every plane resampled to 2N - 1 points along each space axis before the refit (corners
@@ -62,7 +63,7 @@ def refitted(trained, rays: str, change: str, free):
     tv = trained.cfg.plane_tv * (float(change.rsplit("x", 1)[1]) if change.startswith("plane TV") else 1.0)
     static = space_resampled(trained.moving_content()[1], 2) if change == "planes x2" else None
     return trained.refit(keep=free if rays == "exact masks" else None, static=static, progress=True,
-                         refit_plane_tv=tv), tv
+                         refit_plane_tv=tv, refit_residual_rounds=0), tv
 
 
 def percents(pair) -> str:

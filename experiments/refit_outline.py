@@ -11,7 +11,8 @@ For each given run of ``bench_static_split.py``'s 2000-step HP configuration (by
 and a second training with another seed; train it with the command below), this script refits the
 static planes on three choices of rays and scores the 20 test views as ``refit_capacity.py`` does:
 
-* ``refit split``: the rays the split keeps with the outline test off (the bench's ``refit`` row);
+* ``refit split``: the rays the split keeps with the outline test and the residual round off (the
+  bench's ``refit`` row before the residual round was switched on);
 * ``refit split, outline test``: the same with ``refit_outline_mse`` = :data:`OUTLINE_MSE`;
 * ``refit split less moving rays``: the split's rays without those the exact masks show moving content
   in (no split can know them): what the moving rays it keeps cost;

@@ -8,7 +8,8 @@ default the bench's run and the second training of ``refit_outline.py``), this s
 planes with each refit seed (the seed of the refit's ray batches and jitter; the run's config otherwise)
 on each choice of rays:
 
-* ``refit split``: the rays the split keeps (:meth:`frugal_jax.methods.waveplanes.PlaneRun.kept_rays`);
+* ``refit split``: the rays the split keeps without its residual round
+  (:meth:`frugal_jax.methods.waveplanes.PlaneRun.kept_rays` with ``refit_residual_rounds`` = 0);
 * ``exact masks``: the training rays the exact scene shows free of moving content;
 * with ``--choices``, any other choice of ``refit_outline.py`` (:data:`refit_outline.CHOICES` and
   :data:`refit_outline.MORE_CHOICES`), e.g. ``refit split less moving rays``: what the moving rays the split

@@ -15,7 +15,7 @@ images: only the static field's own reconstruction error is left), over the pixe
 counts (the full render shows the object and what lies behind it was seen in training). It also gives
 the full render's own error on the pixels with no moving object, to set the bins against.
 
-Writes ``<out>/split_contrast.md`` (about 30 minutes on 2 cores: three refits).
+Writes ``<out>/split_contrast.md`` (about 30 minutes on 2 cores: four refits, one to choose the split's rays).
 
     python experiments/split_contrast.py
 """

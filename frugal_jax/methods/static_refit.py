@@ -18,7 +18,7 @@ rays (100 to 300 of the 205k training rays on the built-in scene, most on the sl
 box stands). The optional disagreement test (:func:`disagreeing_edges`) drops the kept rays next to a
 dropped one whose colour disagrees with the other images that see where the full field's ray ends;
 the optional outline test (:func:`outline_mismatch`) those whose colour the full field does not
-reproduce. The optional residual round (:func:`residual_round`) asks a first refit instead, which cannot
+reproduce. The residual round (:func:`residual_round`, one by default) asks a first refit instead, which cannot
 render moving content: it drops the kept rays next to a dropped one whose colour it misses, and keeps
 again the dropped rays whose colour it reproduces. Starting from
 the masked median field, :func:`refit_static` trains the space planes and the decoder on the kept

@@ -102,7 +102,7 @@ class WavePlanesConfig:
     refit_agree_rounds: int = AGREE_ROUNDS
     refit_disagree_mse: float | None = None  # None: no disagreement test (static_refit.disagreeing_edges)
     refit_outline_mse: float | None = None  # None: no outline test (static_refit.outline_mismatch)
-    refit_residual_rounds: int = 0  # rounds of static_refit.residual_round, each after a refit (0: none)
+    refit_residual_rounds: int = 1  # rounds of static_refit.residual_round, each after a refit (0: none)
     refit_residual_drop: float | None = RESIDUAL_DROP
     refit_residual_admit: float | None = RESIDUAL_ADMIT
     refit_plane_tv: float | None = None  # None: the run's plane_tv

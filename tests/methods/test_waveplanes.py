@@ -83,7 +83,7 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     given = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0)  # rays chosen elsewhere: not kept
     assert isinstance(given, MaskedDensity) and given is not run.static_field("refit")
     np.testing.assert_array_equal(np.asarray(given.removed.mask), np.asarray(masked.removed.mask))
-    keep = run.kept_rays()  # the rays the refit split trains on
+    keep = run.kept_rays(refit_residual_rounds=0)  # the weight and agreement tests' rays
     assert keep.shape == (len(run.rays["rgb"]),)
     seen = {}  # the selection settings reach still_rays (tests/methods/test_static_refit.py tests it)
     monkeypatch.setattr(waveplanes, "still_rays", lambda *a, **kw: seen.update(kw) or np.ones(len(a[3]["rgb"]), bool))
@@ -91,10 +91,10 @@ def test_static_render_differs_from_full_one(wave_run, scene_dir, monkeypatch):
     monkeypatch.undo()
     assert (seen["outline_mse"], seen["agree_rounds"], seen["agree_mse"]) == (2e-3, 3, run.cfg.refit_agree_mse)
     assert seen["layout"].n_rays == len(run.rays["rgb"]) and run.cfg.refit_outline_mse is None
-    # a residual round revises them by a refit on them (test_static_refit.py tests it)
+    # by default one residual round revises them by a refit on them (test_static_refit.py tests it)
     revised = residual_round(keep, run.refit(keep=keep), run.grid, run.rays, run.settings, run.cfg.eval_chunk,
                              ImageRays.of(run.scene, run.scene.train_ids))
-    np.testing.assert_array_equal(run.kept_rays(refit_residual_rounds=1), revised)
+    np.testing.assert_array_equal(run.kept_rays(), revised)
     smooth = run.refit(keep=np.arange(len(run.rays["rgb"])) % 2 == 0, static=run.moving_content()[1],
                        refit_plane_tv=1e4)  # the refit's own TV weight, from a given start, for this refit only
     assert float(total_plane_tv(smooth.field)) < float(total_plane_tv(given.field))
