@@ -8,8 +8,8 @@ each space-time plane; ``masked``, the median planes without the voxels whose al
 over time and with the full field around them at the time that content is away,
 :mod:`frugal_jax.fields.moving`; ``refit``, the median planes without those voxels with their space
 planes and decoder trained again on the training rays that see only still content, chosen by the weight
-and agreement tests and revised by a residual round, :mod:`frugal_jax.methods.static_refit`), scores the static render of the 20 test views
-against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
+and agreement tests and revised by a residual round, :mod:`frugal_jax.methods.static_refit`), scores
+the static render of the 20 test views against the exact scene (:func:`frugal_jax.metrics.split.static_split_scores`):
 
 * still PSNR: static render against the full render on pixels that show no moving object, and
   against the exact image there (with the full render's own PSNR there for comparison);
@@ -245,15 +245,14 @@ def reference_refits(trained, exact, names=REFERENCES) -> dict:
     """{:data:`REFERENCES` name: field}: references for the refit split's scores, its space planes and decoder
     trained with the run's refit settings (``PlaneRun.refit``) on other choices of rays: those the weight
     test keeps, without the agreement with the other views and the residual round (``weight test only``);
-    then two that no split can know: the training rays whose pixel the exact scene shows free of moving content (``exact
-    masks``: the best any choice of rays can do), and every training ray coloured by the exact static
+    then two that no split can know: the training rays whose pixel the exact scene shows free of moving
+    content (``exact masks``: the best any choice of rays can do), and every training ray coloured by the exact static
     image (``clean images``: what lies behind the moving content is given too, so what fails is the
     static field's own reconstruction error). ``names``: which of them to refit (all by default)."""
     train = np.asarray(trained.scene.train_ids)
     free = free_rays(trained, exact)
     clean = {**trained.rays, "rgb": exact.meta["static_images"][train].reshape(-1, 3).astype(np.float32)}
-    refits = {REFERENCES[0]: lambda: trained.refit(progress=True, refit_agree_mse=None,
-                                               refit_residual_rounds=0),
+    refits = {REFERENCES[0]: lambda: trained.refit(progress=True, refit_agree_mse=None, refit_residual_rounds=0),
               REFERENCES[1]: lambda: trained.refit(keep=free, progress=True),
               REFERENCES[2]: lambda: trained.refit(rays=clean, keep=np.ones_like(free), progress=True)}
     return {name: refits[name]() for name in names}
