@@ -17,9 +17,10 @@ exact masks, reports:
   kept rays), followed by the round's admit half: moving rays kept and still rays dropped per setting.
   One pass at 1e-3 is the round itself.
 
-The settings of :data:`SCORED` (the round itself among them, as the reference of the same refit seed) are
-refitted on their rays and scored on the 20 test views as ``refit_capacity.py`` does. Writes
-``<out>/refit_residuals.md`` (about 30 minutes per run on 2 cores: four refits).
+The settings of :data:`SCORED` (the round itself among them, as the reference of the same refit seed: the
+run's, as ``PlaneRun.refit`` seeds it) are refitted on their rays and scored on the 20 test views as
+``refit_capacity.py`` does. Writes ``<out>/refit_residuals.md`` (about 25 minutes per run on 2 cores: four
+refits).
 
     python experiments/refit_residuals.py
 """
@@ -42,8 +43,8 @@ from frugal_jax.methods.view_agreement import ImageRays
 PERCENTILES = (25, 50, 75, 90)
 #: Drop thresholds (colour MSE of the first refit) and passes of the sharper drop half.
 DROP_MSES, PASSES = (1e-3, 5e-4, 3e-4), (1, 2, 3)
-#: The (drop MSE, passes) settings refitted and scored: the round itself, and the two sharper drops that trade
-#: the most moving rays for the fewest still ones on the two default runs.
+#: The (drop MSE, passes) settings refitted and scored: the round itself, the mildest sharper drop, and the
+#: fewest passes at which the sharpest one stops dropping moving rays on the two default runs.
 SCORED = ((1e-3, 1), (5e-4, 1), (3e-4, 2))
 
 
