@@ -280,14 +280,14 @@ def main(argv=None) -> int:
             _check_saved_run(Path(args.run))
             print(f"wrote {runs.render(args.run, args.trajectory, args.frames, time=args.time)}")
         elif args.command == "export-mesh":
-            from .export import export_mesh, parse_lods
+            from .export import parse_lods
             formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
             _at_least("--resolution", args.resolution, 2)
             _at_least("--faces", args.faces, 1)
             _check_saved_run(Path(args.run))
             _check_folder_target(Path(args.run) / "mesh")
-            report = export_mesh(args.run, formats, parse_lods(args.lod), args.resolution, args.time, args.faces,
-                                 args.level)
+            report = runs.export_mesh(args.run, formats, parse_lods(args.lod), args.resolution, args.time, args.faces,
+                                      args.level)
             for level in report["levels"]:
                 gt = f", Chamfer to GT {level['chamfer_to_gt']:.4f}" if "chamfer_to_gt" in level else ""
                 print(f"LOD {level['lod']}: {level['faces']} faces{gt} -> {', '.join(level['files'])}")

@@ -1,4 +1,4 @@
-"""Export any run's field as a mesh (``frugal-jax export-mesh``): level set, clean-up, levels of detail.
+"""Export any built run's field as a mesh (``frugal-jax export-mesh``, through :func:`frugal_jax.runs.export_mesh`): level set, clean-up, levels of detail.
 
 The run's density (or SDF, for runs whose ``mesh_kind`` is "sdf") is meshed by
 :func:`frugal_jax.mesh.pipeline.field_mesh` with its training cameras for culling; NDC fields
@@ -118,13 +118,3 @@ def export_run_mesh(run, out_dir: str | Path, formats=("ply",), lods=(0,), resol
               "time": time, "levels": levels}
     write_json(out_dir / "mesh.json", report)
     return report
-
-
-def export_mesh(run_dir: str | Path, formats=("ply",), lods=(0,), resolution: int | None = None,
-                time: float | None = None, decimate_target: int | None = None, level: float | None = None,
-                progress: bool = True) -> dict:
-    """Mesh the run in ``run_dir`` (from its newest checkpoint) into ``<run_dir>/mesh/``."""
-    from .runs import open_run
-    run, rundir = open_run(run_dir)
-    return export_run_mesh(run, rundir.path / "mesh", formats, lods, resolution, time, decimate_target, level,
-                           progress)

@@ -16,10 +16,12 @@ import numpy as np
 
 from . import cameras
 from .data import resolve_data
+from .export import export_run_mesh, run_field
 from .io import RunDir, inspect_latest, load_latest, write_png, write_video
 from .io.rundir import read_json
 from .methods import get_method
 from .metrics import cost_of
+from .render.volume import render_rays
 from .train.evaluate import evaluate_views, write_renders
 from .train.loop import fit
 
@@ -74,12 +76,10 @@ def render_flops_per_pixel(run) -> float:
     """
     if hasattr(run, "flops_per_pixel"):  # runs with their own renderer (the transient / surface methods)
         return run.flops_per_pixel()
-    from .render.volume import render_rays
     n = run.cfg.eval_chunk
     o = np.asarray(run.rays["origins"][:n])
     d = np.asarray(run.rays["directions"][:n])
     t = np.asarray(run.rays["times"][:n]) if "times" in run.rays else None
-    from .export import run_field
     field = run_field(run)
     settings = run.settings
     fn = lambda f, g, o, d, t: render_rays(f, g, o, d, jax.random.PRNGKey(0), settings, randomize=False,
@@ -173,11 +173,16 @@ def open_run(run_dir: str | Path):
     return run, RunDir(run_dir, resumed=True)
 
 
+#: what metrics.json says of the training itself, kept when a run is evaluated again
+TRAINING_KEYS = ("train_seconds", "compile_seconds", "train_programs", "compiled_programs", "train_density_overflow",
+                 "train_color_overflow")
+
+
 def evaluate(run_dir: str | Path) -> dict:
     """Recompute a run's metrics from its checkpoint and rewrite metrics.json (training time kept)."""
     run, rundir = open_run(run_dir)
     old = read_json(rundir.path / "metrics.json") if (rundir.path / "metrics.json").is_file() else {}
-    keep = {k: old[k] for k in ("train_seconds", "train_density_overflow", "train_color_overflow") if k in old}
+    keep = {k: old[k] for k in TRAINING_KEYS if k in old}
     metrics = final_metrics(run, rundir, keep)
     rundir.write_metrics(metrics)
     return metrics
@@ -235,6 +240,16 @@ def render(run_dir: str | Path, trajectory: str = "spiral", frames: int = 60, fp
     return video
 
 
+def export_mesh(run_dir: str | Path, formats=("ply",), lods=(0,), resolution: int | None = None,
+                time: float | None = None, decimate_target: int | None = None, level: float | None = None,
+                progress: bool = True) -> dict:
+    """Mesh the run in ``run_dir`` (from its newest checkpoint) into ``<run_dir>/mesh/``
+    (:func:`frugal_jax.export.export_run_mesh`)."""
+    run, rundir = open_run(run_dir)
+    return export_run_mesh(run, rundir.path / "mesh", formats, lods, resolution, time, decimate_target, level,
+                           progress)
+
+
 def _orbit(radius: float, centre, frames: int, up):
     """Camera centres on a circle of the given radius around ``up`` at the cameras' mean elevation."""
     up = up / np.linalg.norm(up)
@@ -247,7 +262,7 @@ def _orbit(radius: float, centre, frames: int, up):
     return [height * up + r * (np.cos(t) * a + np.sin(t) * b) for t in th]
 
 
-SUMMARY_KEYS = ("method", "psnr", "ssim", "lpips", "train_seconds", "steps", "flops_per_pixel", "samples_per_ray",
+SUMMARY_KEYS = ("method", "psnr", "ssim", "lpips", "train_seconds", "compile_seconds", "steps", "flops_per_pixel", "samples_per_ray",
                 "model_bytes")
 
 
@@ -264,14 +279,17 @@ def summarise(run_dirs) -> list[dict]:
 
 
 def summary_markdown(rows: list[dict]) -> str:
-    """A Markdown table of :func:`summarise` rows, with PSNR and time relative to the first row."""
-    head = "| run | method | PSNR | SSIM | LPIPS | train s | dPSNR | time x | MFLOPs/px | samples/ray | MB |"
-    lines = [head, "|" + "---|" * 11]
+    """A Markdown table of :func:`summarise` rows, with PSNR and time relative to the first row (the
+    seconds spent compiling are part of the training seconds; "-" for runs trained before they were
+    recorded)."""
+    head = ("| run | method | PSNR | SSIM | LPIPS | train s | of which compiling | dPSNR | time x | MFLOPs/px | "
+            "samples/ray | MB |")
+    lines = [head, "|" + "---|" * 12]
     first = rows[0]
     f = lambda v, spec: "-" if v is None else format(v, spec)
     for r in rows:
         lines.append(f"| {r['run']} | {r['method']} | {f(r['psnr'], '.2f')} | {f(r['ssim'], '.3f')} | "
-                     f"{f(r['lpips'], '.3f')} | {f(r['train_seconds'], '.0f')} | "
+                     f"{f(r['lpips'], '.3f')} | {f(r['train_seconds'], '.0f')} | {f(r['compile_seconds'], '.0f')} | "
                      f"{f(r['psnr'] - first['psnr'], '+.2f')} | {f(r['train_seconds'] / first['train_seconds'], '.2f')} | "
                      f"{f(r['flops_per_pixel'] / 1e6, '.2f')} | {f(r['samples_per_ray'], '.1f')} | "
                      f"{f(r['model_bytes'] / 2 ** 20, '.2f')} |")

@@ -37,6 +37,7 @@ from .. import cameras
 from . import _checks as ck
 from .blender import _angle, _frame_pose
 from .errors import SceneFormatError
+from .gt_mesh import write_gt_mesh
 from .scene import Scene
 
 TRAIN_PATTERN = re.compile(r"^transforms_train_v(\d+)\.json$")
@@ -132,8 +133,6 @@ def write_transient_scene(scene, out_dir) -> Path:
     Returns:
         ``out_dir``.
     """
-    from .synthetic.writers import write_gt_mesh
-
     out_dir = Path(out_dir)
     transients = _check_writable(scene)
     angle_x = float(2.0 * np.arctan(0.5 * scene.width / scene.intrinsics[0][0, 0]))

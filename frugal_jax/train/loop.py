@@ -18,7 +18,9 @@ from tqdm.auto import tqdm
 
 from ..io import CHECKPOINT_NAME, inspect_latest, load_latest, previous_path, save_checkpoint
 from ..io.rundir import RunDir
+from .compiles import CompileLog
 from .evaluate import evaluate_views
+from .state import STEP_NAME
 
 STAT_COLUMNS = ("psnr", "density_evals", "color_evals", "density_overflow", "color_overflow")
 
@@ -103,7 +105,11 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
             this step, as an interruption would (for tests).
 
     Returns:
-        dict with train_seconds and the counts of samples dropped by the budgets.
+        dict with train_seconds (all of the steps' wall time, compiling included), compile_seconds
+        (the part of it spent tracing and compiling), train_programs (programs compiled for the
+        training step: one per set of shapes and static settings) and compiled_programs (every
+        program compiled during the steps, the events' helpers included), counted over this call
+        only, and the counts of samples dropped by the budgets.
     """
     train_seconds = try_resume(run, rundir) if rundir.resumed else 0.0
     start = run.step
@@ -111,10 +117,12 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
     dropped = {"density_overflow": 0.0, "color_overflow": 0.0}
     colour_evals = 0.0
     bar = tqdm(total=steps, initial=start, disable=not progress, desc=run.name, dynamic_ncols=True)
+    compiles = CompileLog()
     with rundir.curve(curve_terms(run), resume_step=start if rundir.resumed else None) as curve, _StopFlag() as flag:
         while run.step < steps:
             t0 = time.perf_counter()
-            logs = run.train_step()
+            with compiles:
+                logs = run.train_step()
             train_seconds += time.perf_counter() - t0
             step = run.step
             for k in dropped:
@@ -140,4 +148,6 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
                 raise Interrupted(f"stopped at step {step}; checkpoint in {rundir.path / 'checkpoints'}; "
                                   "continue with --resume")
     bar.close()
-    return {"train_seconds": train_seconds, **{f"train_{k}": v for k, v in dropped.items()}}
+    return {"train_seconds": train_seconds, "compile_seconds": compiles.seconds,
+            "train_programs": compiles.programs(STEP_NAME), "compiled_programs": compiles.programs(),
+            **{f"train_{k}": v for k, v in dropped.items()}}

@@ -25,6 +25,10 @@ def init_state(params, optimizer: optax.GradientTransformation, key, step: int =
     return TrainState(params, opt_state, jnp.asarray(step, jnp.int32), key)
 
 
+#: the name a training step's programs are compiled under (:class:`frugal_jax.train.compiles.CompileLog`)
+STEP_NAME = "train_step"
+
+
 def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation):
     """Build a jitted step ``step(state, *args) -> (state, aux)``.
 
@@ -33,11 +37,12 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation):
         optimizer: an optax transformation.
 
     Returns:
-        The step function, jitted with ``eqx.filter_jit`` (non-array arguments are static).
+        The step function, jitted with ``eqx.filter_jit`` (non-array arguments are static); its
+        programs are compiled under the name :data:`STEP_NAME`.
     """
 
     @eqx.filter_jit
-    def step(state: TrainState, *args):
+    def train_step(state: TrainState, *args):
         key, sub = jax.random.split(state.key)
         (total, aux), grads = eqx.filter_value_and_grad(loss_fn, has_aux=True)(state.params, sub, *args)
         updates, opt_state = optimizer.update(grads, state.opt_state, eqx.filter(state.params, eqx.is_array))
@@ -45,4 +50,4 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation):
         aux = dict(aux, loss=total)
         return TrainState(params, opt_state, state.step + 1, key), aux
 
-    return step
+    return train_step

@@ -9,6 +9,7 @@ from .dynamic import (
     make_dynamic_scene as make_dynamic_scene,
     rig_cameras as rig_cameras,
 )
+from .make import make_scene as make_scene
 from .mesh import primitive_mesh as primitive_mesh, scene_mesh as scene_mesh
 from .mono import mono_depth_map as mono_depth_map, write_mono_depth as write_mono_depth
 from .primitives import (
@@ -36,7 +37,7 @@ from .scenes import (
     SceneSpec as SceneSpec,
     forward_cameras as forward_cameras,
     forward_spec as forward_spec,
-    make_scene as make_scene,
+    make_static_scene as make_static_scene,
     object_cameras as object_cameras,
     object_spec as object_spec,
 )

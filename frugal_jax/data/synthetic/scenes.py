@@ -31,6 +31,8 @@ from .render import render_views
 from .textures import COLOR_IMAGES, Texture
 
 BUILTIN_SCENES = ("object", "forward", "dynamic", "transient")
+#: the built-in scenes this module renders (the others: :mod:`.dynamic`, :mod:`.transient`)
+STATIC_SCENES = ("object", "forward")
 
 OBJECT_RADIUS = 4.0
 OBJECT_CAMERA_ANGLE_X = 0.6911
@@ -343,7 +345,7 @@ def _content_bbox(K, c2w, depth, mask):
     return np.stack([lo - pad, hi + pad])
 
 
-def _check_args(name, width, height, views, test_views, supersample):
+def check_args(name, width, height, views, test_views, supersample):
     if name not in BUILTIN_SCENES:
         raise ValueError(f"unknown synthetic scene {name!r}; expected one of {BUILTIN_SCENES}")
     for label, v in (("width", width), ("height", height), ("views", views), ("supersample", supersample)):
@@ -353,39 +355,17 @@ def _check_args(name, width, height, views, test_views, supersample):
         raise ValueError(f"test_views must be a non-negative integer or None, got {test_views!r}")
 
 
-def make_scene(name: str, *, width: int = 100, height: int = 100, views: int = 100, test_views: int | None = None,
-               seed: int = 0, supersample: int = 2) -> Scene:
-    """Render a built-in procedural scene exactly.
-
-    Args:
-        name: one of BUILTIN_SCENES.
-        width, height: image size in pixels.
-        views: "object", "dynamic": training views; "forward": views in total when ``test_views`` is None.
-        test_views: "object": test views after the training ones (default 25). "forward": None holds
-            out every 8th view (LLFF protocol); a number adds that many views and holds out evenly
-            spaced ones. "dynamic": test frames after the training ones (default 20).
-        seed: layout, texture and camera-jitter seed (the same seed gives identical scenes).
-        supersample: k, RGB and alpha average k x k sub-pixel rays.
+def make_static_scene(name: str, *, width: int = 100, height: int = 100, views: int = 100,
+                      test_views: int | None = None, seed: int = 0, supersample: int = 2) -> Scene:
+    """Render the built-in "object" or "forward" scene exactly (see :func:`.make.make_scene`).
 
     Returns:
         A :class:`~frugal_jax.data.scene.Scene` (fmt "synthetic"; val_ids = test_ids) whose meta holds
         "depth_z" (N, H, W), "normals" (N, H, W, 3), "mesh" (trimesh.Trimesh), "seed" and "spec".
-        "dynamic" returns :func:`.dynamic.make_dynamic_scene`'s scene instead (``times`` set; meta
-        "moving_mask", "static_images", "spec_at", "seed", ...; no single GT mesh). "transient" returns
-        :func:`.transient.make_transient_scene`'s lidar transients of the object scene (default 3 test
-        views; ``supersample`` does not apply: its pixel filter averages 4 jittered rays).
     """
-    _check_args(name, width, height, views, test_views, supersample)
-    if name == "dynamic":
-        from .dynamic import make_dynamic_scene  # imports this module
-
-        return make_dynamic_scene(width=width, height=height, views=views, test_views=test_views, seed=seed,
-                                  supersample=supersample)
-    if name == "transient":
-        from .transient import make_transient_scene  # imports this module
-
-        return make_transient_scene(width=width, height=height, views=views,
-                                    test_views=3 if test_views is None else test_views, seed=seed)
+    check_args(name, width, height, views, test_views, supersample)
+    if name not in STATIC_SCENES:
+        raise ValueError(f"{name!r} is not a static scene; expected one of {STATIC_SCENES}")
     n, train_ids, test_ids = _split_ids(name, views, test_views)
     if name == "object":
         spec = object_spec(seed)

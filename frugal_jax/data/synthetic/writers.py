@@ -38,7 +38,8 @@ import numpy as np
 
 from ... import cameras
 from ...io import to_uint8, write_exr, write_png
-from .._checks import GT_MESH_NAME
+from ..gt_mesh import write_gt_mesh
+from ..transient import write_transient_scene
 
 WRITER_FORMATS = ("blender", "llff", "dtu", "re10k", "dnerf", "dynerf", "transient")
 DNERF_FILE_ORDER = ("train", "test", "val")  # the split a view's file is written under: the first listing it
@@ -59,20 +60,6 @@ def _write_exr(path: Path, arr) -> None:
     """:func:`frugal_jax.io.write_exr` ((H, W) -> channel "Y", (H, W, 3) -> "R", "G", "B"), creating the folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
     write_exr(path, arr)
-
-
-def write_gt_mesh(scene, out_dir: Path) -> Path | None:
-    """Save ``scene.meta["mesh"]`` (a trimesh, world frame of the scene) as ``out_dir/gt_mesh.ply``.
-
-    Returns:
-        the file written, or None when the scene has no GT mesh.
-    """
-    mesh = scene.meta.get("mesh") if isinstance(scene.meta, dict) else None
-    if mesh is None:
-        return None
-    path = Path(out_dir) / GT_MESH_NAME
-    mesh.export(path, file_type="ply")
-    return path
 
 
 def scene_alpha(scene) -> np.ndarray:
@@ -415,13 +402,6 @@ def image_files(scene, fmt: str, out_dir) -> list[tuple[int, Path]]:
     raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
 
 
-def _write_transient(scene, out_dir: Path) -> Path:
-    """TransientNeRF's simulated layout (:func:`frugal_jax.data.transient.write_transient_scene`)."""
-    from ..transient import write_transient_scene
-
-    return write_transient_scene(scene, out_dir)
-
-
 def write_scene(scene, fmt: str, out_dir) -> Path:
     """Write ``scene`` to ``out_dir`` (created) in format ``fmt`` (one of WRITER_FORMATS).
 
@@ -429,7 +409,7 @@ def write_scene(scene, fmt: str, out_dir) -> Path:
         The output folder as a Path.
     """
     writers = {"blender": write_blender, "llff": write_llff, "dtu": write_dtu, "re10k": write_re10k,
-               "dnerf": write_dnerf, "dynerf": write_dynerf, "transient": _write_transient}
+               "dnerf": write_dnerf, "dynerf": write_dynerf, "transient": write_transient_scene}
     if fmt not in writers:
         raise ValueError(f"unknown scene format {fmt!r}; expected one of {WRITER_FORMATS}")
     return writers[fmt](scene, Path(out_dir))
