@@ -38,7 +38,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from frugal_jax.data import resolve_data
-from frugal_jax.methods.tensorf import TensoRFConfig, TensoRFRun, render_image_rays
+from frugal_jax.methods.tensorf import TensoRFConfig, TensoRFRun
+from frugal_jax.render.images import render_image_rays
 from frugal_jax.metrics import cost_of, psnr
 from frugal_jax.render.volume import render_rays
 from frugal_jax.train.rays import view_rays

@@ -43,3 +43,13 @@ class GridTV(eqx.Module):
 
     def __call__(self, out, batch, params):
         return params.total_variation()
+
+
+def vm_regularisers(l1_weight: float, tv_density: float = 0.0, tv_app: float = 0.0) -> dict:
+    """TensoRF's terms on a VM grid: density L1, and the TVs whose weight is not zero."""
+    terms = {"l1": DensityL1(weight=l1_weight)}
+    if tv_density:
+        terms["tv_density"] = DensityTV(weight=tv_density)
+    if tv_app:
+        terms["tv_app"] = AppearanceTV(weight=tv_app)
+    return terms

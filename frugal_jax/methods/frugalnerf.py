@@ -34,13 +34,16 @@ from ..data.scene import Scene
 from ..fields.multiscale import MODES, multiscale_fields, scale_step, scale_view
 from ..io import write_exr, write_png
 from ..losses import DepthSmoothness, Distortion, Occlusion, PearsonDepth, Photometric, evaluate
+from ..losses.grid import vm_regularisers
 from ..losses.crossscale import DEPTHS, GeometricAdaptation, PerScale
 from ..losses.reprojection import nearest_views, patch_offsets, sample_image
 from ..metrics import mse_to_psnr
+from ..render.images import as_images, render_image_rays
 from ..render.volume import RenderSettings, render_rays
+from ..train.presets import fast_preset
 from ..train.rays import NDC_NEAR, camera_rays, view_rays
 from ..train.sharding import constrain_batch, on_mesh
-from .tensorf import TensoRFConfig, TensoRFRun, as_images, build_objective, fast_preset, render_image_rays
+from .tensorf import TensoRFConfig, TensoRFRun
 
 
 #: ``--preset fast``'s scale factors (see :meth:`FrugalNeRFConfig.fast_settings`)
@@ -295,7 +298,7 @@ def frugal_objective(cfg: FrugalNeRFConfig, scene: Scene, l1_weight: float) -> d
     S = len(cfg.scale_factors)
     coarse = [1.0] + [cfg.coarse_color_weight] * (S - 1)
     terms = {"rgb": PerScale(Photometric(), scale_weights=coarse)}
-    terms.update({k: v for k, v in build_objective(cfg, l1_weight).items() if k != "rgb"})
+    terms.update(vm_regularisers(l1_weight, cfg.tv_density, cfg.tv_app))
     if cfg.geo_weight:
         terms["geo"] = GeometricAdaptation(scale_weights=[1.0 / f ** 2 for f in cfg.scale_factors],
                                            weight=cfg.geo_weight, threshold=cfg.geo_threshold,

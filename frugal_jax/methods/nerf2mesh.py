@@ -33,9 +33,9 @@ from ..mesh.appearance import BakedMesh, bake, baked_shader, neural_shader, rend
 from ..mesh.bake import sample_texture, save_textured_obj
 from ..mesh.pipeline import field_mesh
 from ..mesh.refine import RefineSettings, refine_mesh
+from ..train.presets import with_preset
 from ..metrics import psnr
 from ..metrics.geometry import chamfer_distance
-from .tensorf import with_preset
 from .waveplanes import PlaneRun
 
 

@@ -41,11 +41,11 @@ from tqdm.auto import tqdm
 from ..fields.moving import MaskedDensity, VoxelWeight
 from ..fields.planes import PlaneField, time_plane_ids
 from ..losses.planes import total_plane_tv
+from ..render.images import grown_budgets, render_image_rays
 from ..render.occupancy import OccupancyGrid
 from ..render.volume import RenderSettings, render_counts, render_rays
 from ..train.sharding import random_batch
 from ..train.state import init_state, make_train_step
-from .tensorf import grown_budgets, render_image_rays
 from .view_agreement import ImageRays, agreeing_rays, median_mismatch
 
 #: Refit defaults: steps, Adam's learning rate (cosine decay to 0), and the largest weight a kept ray

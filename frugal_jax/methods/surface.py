@@ -53,11 +53,11 @@ from ..render.compositing import alpha_weights, composite, density_alpha
 from ..render.neus import render_sdf_rays
 from ..render.sampling import ray_jitter, stratified
 from ..render.transient import render_transient, time_integrated, weight_histogram
+from ..train.presets import with_preset
 from ..train.rays import camera_rays
 from ..train.sharding import constrain_batch, method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 from ..train.unseen_poses import sphere_cameras
-from .tensorf import with_preset
 
 REFERENCE_STEPS = 250000
 

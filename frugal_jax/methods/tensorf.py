@@ -20,10 +20,13 @@ import optax
 
 from ..data.scene import Scene
 from ..fields.tensorf import TensoRFVM, resolution_from_voxels
-from ..losses import AppearanceTV, DensityL1, DensityTV, Photometric, evaluate, reweight
+from ..losses import Photometric, evaluate, reweight
+from ..losses.grid import vm_regularisers
 from ..metrics import mse_to_psnr
+from ..render.images import as_images, finite_or_none, grown_budgets, measure_budgets, render_image_rays
 from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate, occupied_bounds
 from ..render.volume import RenderSettings, render_counts, render_rays
+from ..train.presets import fast_preset, with_preset
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.schedules import exponential_decay, log_linear_voxels, scale_steps
 from ..train.sharding import method_mesh, on_mesh, random_batch
@@ -106,31 +109,6 @@ class TensoRFConfig:
         return base
 
 
-def with_preset(base, cls, scene: Scene, preset: str, overrides: dict):
-    """``base`` with ``cls.fast_settings`` applied for ``preset="fast"`` (kept for "paper"), then ``overrides``."""
-    if preset == "fast":
-        base = dataclasses.replace(base, **cls.fast_settings(scene, base.steps))
-    elif preset != "paper":
-        raise ValueError(f"unknown preset {preset!r}; use 'paper' or 'fast'")
-    return dataclasses.replace(base, **overrides)
-
-
-def fast_preset(scene: Scene, steps: int) -> dict:
-    """Settings for short CPU runs: the grid sized to the images, early and repeated alpha masks.
-
-    The final grid has ~1.25 voxels per image pixel across the box (TensoRF's 300^3 is
-    sized for 800-pixel images), starts at 32^3, grows at 10/20/30 % of the run;
-    the alpha mask prunes at 20 % and 40 % of the run but not before step 50, when the
-    density has formed, with threshold 1e-3 (TensoRF: 1e-4 at 2000 and 4000 of 30000
-    steps); samples every voxel (step_ratio 1) on 2048-ray batches.
-    """
-    side = int(round(1.25 * max(scene.width, scene.height)))
-    at = lambda *fractions, first=1: tuple(max(first, int(round(f * steps))) for f in fractions)
-    return {"n_voxel_init": min(32 ** 3, side ** 3), "n_voxel_final": side ** 3, "upsample_steps": at(0.1, 0.2, 0.3),
-            "alpha_mask_steps": tuple(sorted(set(at(0.2, 0.4, first=50)))), "alpha_mask_threshold": 1e-3,
-            "step_ratio": 1.0, "batch_rays": 2048}
-
-
 def build_field(cfg: TensoRFConfig, aabb, key, reso=None) -> TensoRFVM:
     """The VM field over ``aabb`` on ``reso`` (3,) grid points (default: ``cfg.n_voxel_init`` voxels)."""
     reso = resolution_from_voxels(cfg.n_voxel_init, aabb) if reso is None else np.asarray(reso)
@@ -143,12 +121,7 @@ def build_field(cfg: TensoRFConfig, aabb, key, reso=None) -> TensoRFVM:
 
 def build_objective(cfg: TensoRFConfig, l1_weight: float) -> dict:
     """Photometric MSE, density L1 and (LLFF) TV terms."""
-    terms = {"rgb": Photometric(), "l1": DensityL1(weight=l1_weight)}
-    if cfg.tv_density:
-        terms["tv_density"] = DensityTV(weight=cfg.tv_density)
-    if cfg.tv_app:
-        terms["tv_app"] = AppearanceTV(weight=cfg.tv_app)
-    return terms
+    return {"rgb": Photometric(), **vm_regularisers(l1_weight, cfg.tv_density, cfg.tv_app)}
 
 
 def param_labels(field: TensoRFVM):
@@ -201,73 +174,6 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
     return total, logs
 
 
-@eqx.filter_jit
-def _render_chunk(field, grid, origins, directions, settings, times=None):
-    return render_rays(field, grid, origins, directions, jax.random.PRNGKey(0), settings, randomize=False,
-                       times=times)
-
-
-def render_image_rays(field, grid, origins, directions, settings: RenderSettings, chunk: int, times=None):
-    """Render many rays in fixed-size chunks, growing a chunk's budgets until nothing overflows.
-
-    ``times`` (M,) are the rays' capture times for a dynamic field (None for static fields).
-
-    Returns:
-        dict of rgb (M, 3), depth (M,), opacity (M,) as NumPy, and the evaluated sample counts.
-    """
-    m = origins.shape[0]
-    pad = (-m) % chunk
-    o = jnp.asarray(np.concatenate([origins, np.repeat(origins[-1:], pad, 0)]))
-    d = jnp.asarray(np.concatenate([directions, np.repeat(directions[-1:], pad, 0)]))
-    tt = None if times is None else jnp.asarray(np.concatenate([times, np.repeat(times[-1:], pad, 0)]), jnp.float32)
-    parts = []
-    for start in range(0, m + pad, chunk):
-        s = settings
-        while True:
-            t_chunk = None if tt is None else tt[start:start + chunk]
-            out = _render_chunk(field, grid, o[start:start + chunk], d[start:start + chunk], s, t_chunk)
-            if int(out["density_overflow"]) == 0 and int(out["color_overflow"]) == 0:
-                break
-            s = dataclasses.replace(s, density_budget=min(2 * s.density_budget, s.n_samples),
-                                    color_budget=min(2 * s.color_budget, s.n_samples))
-        parts.append({k: np.asarray(out[k]) for k in ("rgb", "depth", "opacity", "ray_density_samples",
-                                                       "ray_color_samples")})
-    result = {k: np.concatenate([p[k] for p in parts])[:m] for k in parts[0]}
-    # counted on the real rays only (the padding of the last chunk is not part of the image)
-    result["density_evals"] = int(result.pop("ray_density_samples").sum())
-    result["color_evals"] = int(result.pop("ray_color_samples").sum())
-    return result
-
-
-def as_images(out: dict, height: int, width: int) -> dict:
-    """:func:`render_image_rays` output of a whole view reshaped to (H, W, ...) images, with its sample counts."""
-    return {"rgb": out["rgb"].reshape(height, width, 3), "depth": out["depth"].reshape(height, width),
-            "opacity": out["opacity"].reshape(height, width), "density_evals": out["density_evals"],
-            "color_evals": out["color_evals"]}
-
-
-def measure_budgets(field, grid, rays: dict, settings: RenderSettings, margin: float,
-                    n_probe: int = 4096) -> tuple[float, float]:
-    """(density, colour) budgets: ``margin`` x the occupied and shaded samples per ray on ``n_probe``
-    training rays spread over the table (with their times when ``rays`` has them), at least 1."""
-    full = dataclasses.replace(settings, density_budget=math.inf, color_budget=math.inf)
-    idx = np.linspace(0, rays["rgb"].shape[0] - 1, n_probe).astype(np.int64)
-    times = rays["times"][idx] if "times" in rays else None
-    out = _render_chunk(field, grid, rays["origins"][idx], rays["directions"][idx], full, times)
-    return (max(1.0, margin * int(out["density_evals"]) / n_probe),
-            max(1.0, margin * int(out["color_evals"]) / n_probe))
-
-
-def grown_budgets(logs: dict, batch_rays: int, margin: float, density_budget: float,
-                  color_budget: float) -> tuple[float, float]:
-    """Budgets after a step: one that overflowed becomes ``margin`` x what the step needed per ray."""
-    if logs["density_overflow"] > 0:
-        density_budget = margin * logs["occupied"] / batch_rays
-    if logs["color_overflow"] > 0:
-        color_budget = margin * (logs["color_evals"] + logs["color_overflow"]) / batch_rays
-    return density_budget, color_budget
-
-
 def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262144) -> OccupancyGrid:
     """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded."""
     reso = field.resolution
@@ -276,11 +182,6 @@ def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262
     alpha = 1.0 - jnp.exp(-sigma * step)
     mask = dilate(alpha.reshape(tuple(int(r) for r in reso)) >= threshold)
     return OccupancyGrid(mask=mask, aabb=field.aabb)
-
-
-def _finite_or_none(x: float):
-    """JSON has no infinity: an unlimited budget is stored as None."""
-    return None if math.isinf(x) else x
 
 
 class TensoRFRun:
@@ -428,8 +329,8 @@ class TensoRFRun:
         return {"aabb": np.asarray(f.aabb).tolist(), "reso": f.resolution.tolist(),
                 "grid": None if self.grid is None else {"shape": list(self.grid.mask.shape),
                                                         "aabb": np.asarray(self.grid.aabb).tolist()},
-                "density_budget": _finite_or_none(self.density_budget),
-                "color_budget": _finite_or_none(self.color_budget),
+                "density_budget": finite_or_none(self.density_budget),
+                "color_budget": finite_or_none(self.color_budget),
                 "decay_offset": self.decay_offset, "skipped_masks": self.skipped_masks}
 
     def checkpoint_tree(self):

@@ -31,15 +31,16 @@ from ..io.compressed import load_compressed, raw_bytes, save_compressed
 from ..losses import Photometric, SampleDensityL1, evaluate
 from ..losses.planes import PlaneTV, TimeL1, TimeSmoothness
 from ..metrics import mse_to_psnr, psnr, ssim
+from ..render.images import as_images, finite_or_none, grown_budgets, measure_budgets, render_image_rays
 from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate
 from ..render.volume import RenderSettings, render_counts, render_rays
+from ..train.presets import with_preset
 from ..train.rays import camera_rays, ray_table, view_rays
 from ..train.sharding import method_mesh, on_mesh, random_batch
 from ..train.state import TrainState, init_state, make_train_step
 from ..viz import plot_coefficients
 from .static_refit import (AGREE_MSE, AGREE_ROUNDS, AGREE_TOL, REFIT_LR, REFIT_MAX_WEIGHT, REFIT_STEPS, RESIDUAL_ADMIT,
                            RESIDUAL_DROP, refit_static, residual_round, still_rays)
-from .tensorf import _finite_or_none, as_images, grown_budgets, measure_budgets, render_image_rays, with_preset
 from .view_agreement import ImageRays
 
 
@@ -458,8 +459,8 @@ class PlaneRun:
     # -- checkpoints ------------------------------------------------------------------------------
     def checkpoint_meta(self) -> dict:
         return {"grid": None if self.grid is None else list(self.grid.mask.shape),
-                "density_budget": _finite_or_none(self.density_budget),
-                "color_budget": _finite_or_none(self.color_budget)}
+                "density_budget": finite_or_none(self.density_budget),
+                "color_budget": finite_or_none(self.color_budget)}
 
     def checkpoint_tree(self):
         return {"state": self.state, "grid": self.grid}

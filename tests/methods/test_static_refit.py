@@ -11,7 +11,7 @@ from frugal_jax.fields.planes import DYNAMIC_AXES, LinearDecoder, PlaneField, in
 from frugal_jax.cameras import intrinsics, look_at, pixel_centers, pixel_rays
 from frugal_jax.methods.static_refit import refit_static, residual_round, still_rays
 from frugal_jax.methods.view_agreement import ImageRays
-from frugal_jax.methods.tensorf import render_image_rays
+from frugal_jax.render.images import render_image_rays
 from frugal_jax.render.occupancy import dense_points
 from frugal_jax.render.volume import RenderSettings
 

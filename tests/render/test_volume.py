@@ -112,7 +112,7 @@ def test_stratified_ndc_sampling_covers_near_to_far():
 
 
 def test_chunked_image_render_counts_only_real_rays():
-    from frugal_jax.methods.tensorf import render_image_rays
+    from frugal_jax.render.images import render_image_rays
 
     o, d = _rays(n=50, seed=3)
     field = Ball(AABB)
