@@ -58,21 +58,27 @@ def curve_terms(run) -> list[str]:
     return ["loss", *run.objective.keys(), *STAT_COLUMNS, *getattr(run, "curve_extras", ())]
 
 
-def try_resume(run, rundir: RunDir) -> float:
-    """Restore the newest good checkpoint of the run directory, if any; returns the seconds already trained."""
+#: what the training has cost so far, carried in each checkpoint so that a resumed run adds to it
+TOTALS = ("train_seconds", "compile_seconds", "train_programs", "compiled_programs")
+
+
+def try_resume(run, rundir: RunDir) -> dict:
+    """Restore the newest good checkpoint of the run directory, if any; returns the :data:`TOTALS` so far
+    (zero for a fresh run, and for a total a checkpoint written before it was recorded)."""
     folder = rundir.path / "checkpoints"
     ckpt = folder / CHECKPOINT_NAME
     if not (ckpt.exists() or previous_path(ckpt).exists()):
-        return 0.0
+        return dict.fromkeys(TOTALS, 0)
     header = inspect_latest(folder)  # the newest good one: a missing or damaged newest falls back to .prev
     tree, step, meta = load_latest(folder, run.like_tree(header["meta"]))
     run.restore(tree, meta)
-    return float(meta.get("train_seconds", 0.0))
+    return {k: meta.get(k) or 0 for k in TOTALS}
 
 
-def save(run, rundir: RunDir, train_seconds: float) -> Path:
-    """Write the run's checkpoint atomically (the previous one is kept as the fallback)."""
-    meta = dict(run.checkpoint_meta(), train_seconds=train_seconds)
+def save(run, rundir: RunDir, totals: dict) -> Path:
+    """Write the run's checkpoint atomically with the training's :data:`TOTALS` (the previous one is
+    kept as the fallback)."""
+    meta = dict(run.checkpoint_meta(), **totals)
     return save_checkpoint(rundir.file("checkpoints", CHECKPOINT_NAME), run.checkpoint_tree(), run.step, meta)
 
 
@@ -108,16 +114,23 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
         dict with train_seconds (all of the steps' wall time, compiling included), compile_seconds
         (the part of it spent tracing and compiling), train_programs (programs compiled for the
         training step: one per set of shapes and static settings) and compiled_programs (every
-        program compiled during the steps, the events' helpers included), counted over this call
-        only, and the counts of samples dropped by the budgets.
+        program compiled during the steps, the events' helpers included), each summed over the
+        processes of a resumed run (a resumed process compiles its step again), and the counts of
+        samples dropped by the budgets.
     """
-    train_seconds = try_resume(run, rundir) if rundir.resumed else 0.0
+    before = try_resume(run, rundir) if rundir.resumed else dict.fromkeys(TOTALS, 0)
+    train_seconds = float(before["train_seconds"])
     start = run.step
     views = list(run.scene.test_ids[:3]) if eval_views is None else list(eval_views)
     dropped = {"density_overflow": 0.0, "color_overflow": 0.0}
     colour_evals = 0.0
     bar = tqdm(total=steps, initial=start, disable=not progress, desc=run.name, dynamic_ncols=True)
     compiles = CompileLog()
+
+    def totals() -> dict:
+        return {"train_seconds": train_seconds, "compile_seconds": before["compile_seconds"] + compiles.seconds,
+                "train_programs": before["train_programs"] + compiles.programs(STEP_NAME),
+                "compiled_programs": before["compiled_programs"] + compiles.programs()}
     with rundir.curve(curve_terms(run), resume_step=start if rundir.resumed else None) as curve, _StopFlag() as flag:
         while run.step < steps:
             t0 = time.perf_counter()
@@ -142,12 +155,10 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
             bar.update(1)
             interrupted = flag.signum is not None or (stop_after is not None and step >= stop_after)
             if step % ckpt_every == 0 or step == steps or interrupted:
-                save(run, rundir, train_seconds)
+                save(run, rundir, totals())
             if interrupted:
                 bar.close()
                 raise Interrupted(f"stopped at step {step}; checkpoint in {rundir.path / 'checkpoints'}; "
                                   "continue with --resume")
     bar.close()
-    return {"train_seconds": train_seconds, "compile_seconds": compiles.seconds,
-            "train_programs": compiles.programs(STEP_NAME), "compiled_programs": compiles.programs(),
-            **{f"train_{k}": v for k, v in dropped.items()}}
+    return {**totals(), **{f"train_{k}": v for k, v in dropped.items()}}

@@ -49,6 +49,12 @@ class _ShapeChangingRun:
     def checkpoint_meta(self) -> dict:
         return {}
 
+    def like_tree(self, meta: dict):
+        return {"state": self.state}
+
+    def restore(self, tree, meta: dict):
+        self.state = tree["state"]
+
 
 def test_fit_counts_the_step_programs_and_their_compile_time(tmp_path):
     from frugal_jax.io.rundir import RunDir
@@ -60,3 +66,19 @@ def test_fit_counts_the_step_programs_and_their_compile_time(tmp_path):
     assert info["compiled_programs"] >= 2  # the step's and those of the eager helpers (the PRNG split ...)
     assert 0.0 < info["compile_seconds"] <= info["train_seconds"]
 
+
+
+def test_a_resumed_fit_adds_its_programs_to_those_before_the_stop(tmp_path):
+    import pytest
+
+    from frugal_jax.io.rundir import RunDir
+    from frugal_jax.train.loop import Interrupted, fit
+
+    folder = tmp_path / "run"
+    with pytest.raises(Interrupted):  # steps 1-4: batches of 3, then of 5 (two programs)
+        fit(_ShapeChangingRun(), RunDir.create(folder, config={"method": "shapes"}), 6, eval_views=[],
+            progress=False, stop_after=4)
+    info = fit(_ShapeChangingRun(), RunDir.create(folder, resume=True, config={"method": "shapes"}), 6,
+               eval_views=[], progress=False)
+    assert info["train_programs"] == 3  # the new process compiles its (new) step once more
+    assert 0.0 < info["compile_seconds"] <= info["train_seconds"]

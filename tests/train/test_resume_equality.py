@@ -51,7 +51,8 @@ SURFACE = {"batch_rays": 64, "n_samples": 16, "n_patches": 1, "unseen_poses": 4,
            "mcubes_resolution": 16}
 TINY.update({name: ("transient", None, SURFACE)
              for name in ("transientangelo", "neuralangelo", "regnerf", "monosdf", "transientnerf")})
-TIMING_KEYS = ("train_seconds", "mesh_seconds")
+#: wall-clock entries, and what a process compiles (a resumed process compiles its step again)
+TIMING_KEYS = ("train_seconds", "mesh_seconds", "compile_seconds", "train_programs", "compiled_programs")
 
 
 def tiny_setup(method: str):
