@@ -1,4 +1,5 @@
-"""Export any built run's field as a mesh (``frugal-jax export-mesh``, through :func:`frugal_jax.runs.export_mesh`): level set, clean-up, levels of detail.
+"""Export any built run's field as a mesh: level set, clean-up, levels of detail (``frugal-jax export-mesh``
+opens the run through :func:`frugal_jax.runs.export_mesh`).
 
 The run's density (or SDF, for runs whose ``mesh_kind`` is "sdf") is meshed by
 :func:`frugal_jax.mesh.pipeline.field_mesh` with its training cameras for culling; NDC fields

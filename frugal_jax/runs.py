@@ -23,7 +23,7 @@ from .methods import get_method
 from .metrics import cost_of
 from .render.volume import render_rays
 from .train.evaluate import evaluate_views, write_renders
-from .train.loop import fit
+from .train.loop import TOTALS, fit
 
 
 def parse_overrides(config_cls, pairs) -> dict:
@@ -174,8 +174,7 @@ def open_run(run_dir: str | Path):
 
 
 #: what metrics.json says of the training itself, kept when a run is evaluated again
-TRAINING_KEYS = ("train_seconds", "compile_seconds", "train_programs", "compiled_programs", "train_density_overflow",
-                 "train_color_overflow")
+TRAINING_KEYS = (*TOTALS, "train_density_overflow", "train_color_overflow")
 
 
 def evaluate(run_dir: str | Path) -> dict:
@@ -262,8 +261,8 @@ def _orbit(radius: float, centre, frames: int, up):
     return [height * up + r * (np.cos(t) * a + np.sin(t) * b) for t in th]
 
 
-SUMMARY_KEYS = ("method", "psnr", "ssim", "lpips", "train_seconds", "compile_seconds", "steps", "flops_per_pixel", "samples_per_ray",
-                "model_bytes")
+SUMMARY_KEYS = ("method", "psnr", "ssim", "lpips", "train_seconds", "compile_seconds", "steps", "flops_per_pixel",
+                "samples_per_ray", "model_bytes")
 
 
 def summarise(run_dirs) -> list[dict]:

@@ -97,9 +97,8 @@ def test_cycle_finder_finds_a_planted_cycle():
     assert cycles({"a": {"b"}, "b": set()}) == []
 
 
-def test_the_graph_reads_relative_imports(tmp_path):
-    modules = package_modules()
-    graph = import_graph(modules)
+def test_the_graph_reads_relative_imports():
+    graph = import_graph(package_modules())
     # known edges of the package, one of each kind: "from ..x import name", "from . import module"
     assert "frugal_jax.methods.tensorf" in graph["frugal_jax.methods.frugalnerf"]
     assert "frugal_jax.cameras" in graph["frugal_jax.runs"]
