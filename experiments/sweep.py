@@ -204,7 +204,7 @@ def parse_entry(label: str, entry, where: str) -> Entry:
 
 def check_setting(config_cls, key: str, values: list, at: str) -> None:
     """Refuse a config key the dataclass lacks, or a value of the wrong type."""
-    from frugal_jax.runs import parse_overrides
+    from frugal_jax.settings import parse_overrides
 
     fields = {f.name for f in dataclasses.fields(config_cls)}
     if key == "seed":

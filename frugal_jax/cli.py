@@ -48,7 +48,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--height", type=int, default=100, help="built-in scene height")
     t.add_argument("--preset", choices=("paper", "fast"), default="paper",
                    help="paper: the method's published settings; fast: sized to the images for CPU runs")
-    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config setting")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config setting, or set a field of an added loss term (NAME.FIELD=VALUE)")
+    t.add_argument("--loss", action="append", default=[], metavar="[NAME=]MODULE:CLASS",
+                   help="add your own loss term (an equinox Module from an importable module or a .py file; "
+                        "NAME defaults to the class name in snake case); set its weight with --set NAME.weight=W")
     t.add_argument("--fusion", choices=("hp", "zmm", "zam"), default=None,
                    help="waveplanes: plane feature fusion (Hadamard product, zero-masked, zero-averaged)")
     t.add_argument("--devices", type=int, default=None, metavar="N",
@@ -187,6 +191,7 @@ def _check_saved_run(run: Path) -> None:
     from .io import RunDirError
     from .io.rundir import read_json
     from .methods import METHODS
+    from .runs import USER_ENTRIES
 
     path = run / "config.json"
     if not path.is_file():
@@ -204,7 +209,8 @@ def _check_saved_run(run: Path) -> None:
     for key, names in allowed.items():
         if not isinstance(saved[key], dict):
             raise RunDirError(f"{path}: '{key}' must be a JSON object, found {type(saved[key]).__name__}")
-        unknown = sorted(set(saved[key]) - names)
+        unknown = sorted(k for k in set(saved[key]) - names
+                         if not (key == "request" and (k in USER_ENTRIES or "." in k)))  # the user's terms
         if unknown:
             raise RunDirError(f"{path}: '{key}' has unknown setting {unknown[0]!r} for {saved['method']}")
 
@@ -244,12 +250,14 @@ def main(argv=None) -> int:
         os.environ[WEIGHTS_ENV] = args.lpips_weights
     try:
         if args.command == "train":
+            from .losses.plugins import parse_loss
             from .methods import get_method
+            from .settings import parse_overrides
             config_cls, _ = get_method(args.method)
             _at_least("--steps", args.steps, 1)
             _at_least("--ckpt-every", args.ckpt_every, 1)
             out = args.out or f"runs/{args.method}-{Path(args.data).name}"
-            overrides = runs.parse_overrides(config_cls, args.set)
+            overrides = parse_overrides(config_cls, args.set)
             if args.fusion is not None:
                 if args.method != "waveplanes":
                     raise ValueError(f"--fusion is a waveplanes setting; {args.method} has none")
@@ -259,7 +267,13 @@ def main(argv=None) -> int:
                     raise ValueError(f"--photons is a setting of the transient methods; {args.method} has none")
                 overrides["photons"] = args.photons
             if args.devices is not None:
-                overrides.update(runs.parse_overrides(config_cls, [f"devices={args.devices}"]))
+                overrides.update(parse_overrides(config_cls, [f"devices={args.devices}"]))
+            terms = {}
+            for text in args.loss:
+                name, spec = parse_loss(text)
+                if name in terms:
+                    raise ValueError(f"--loss: two terms named {name!r}; name one NAME=MODULE:CLASS")
+                terms[name] = spec
             _check_run_out(Path(out), args.resume, args.overwrite)
             from .train.sharding import distributed_init
             distributed_init()  # a no-op unless JAX_NUM_PROCESSES > 1 (multi-host runs)
@@ -269,7 +283,7 @@ def main(argv=None) -> int:
                                  overrides=overrides, protocol=args.protocol, bounds=args.bounds,
                                  resume=args.resume,
                                  overwrite=args.overwrite, progress=not args.no_progress,
-                                 eval_every=args.eval_every, ckpt_every=args.ckpt_every)
+                                 eval_every=args.eval_every, ckpt_every=args.ckpt_every, terms=terms)
             print(_summary(metrics))
             print(f"results in {out}/ (metrics.json, curve.csv, renders/, depth/, checkpoints/)")
         elif args.command == "eval":

@@ -7,7 +7,6 @@ A run directory holds ``config.json`` (method, data and config), ``metrics.json`
 from __future__ import annotations
 
 import dataclasses
-import typing
 from pathlib import Path
 
 import equinox as eqx
@@ -20,45 +19,13 @@ from .export import export_run_mesh, run_field
 from .io import RunDir, inspect_latest, load_latest, write_png, write_video
 from .io.rundir import read_json
 from .methods import get_method
+from .losses.plugins import build_terms, term_spec
 from .metrics import cost_of
 from .render.volume import render_rays
+from .settings import split_term_settings
+from .train.custom import add_rays, add_terms
 from .train.evaluate import evaluate_views, write_renders
 from .train.loop import TOTALS, fit
-
-
-def parse_overrides(config_cls, pairs) -> dict:
-    """``["key=value", ...]`` -> typed overrides of ``config_cls`` fields; unknown keys are refused."""
-    fields = {f.name: f for f in dataclasses.fields(config_cls)}
-    hints = typing.get_type_hints(config_cls)
-    out = {}
-    for pair in pairs or ():
-        if "=" not in pair:
-            raise ValueError(f"override {pair!r} is not key=value")
-        key, value = pair.split("=", 1)
-        if key not in fields:
-            raise ValueError(f"{config_cls.__name__} has no setting {key!r}; settings: {sorted(fields)}")
-        out[key] = _coerce(value, hints[key], key)
-    return out
-
-
-def _coerce(text: str, hint, key: str):
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if type(None) in args and len(args) == 2:  # an optional setting: "none" or its other type
-        return None if text.lower() == "none" else _coerce(text, next(a for a in args if a is not type(None)), key)
-    try:
-        if hint is bool:
-            if text.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(text)
-            return text.lower() in ("true", "1")
-        if origin is tuple:
-            elem = typing.get_args(hint)[0]
-            return tuple(elem(v) for v in text.split(",") if v.strip())
-        if hint in (int, float, str):
-            return hint(float(text)) if hint is int and "e" in text.lower() else hint(text)
-    except ValueError:
-        raise ValueError(f"setting {key}: cannot read {text!r} as {getattr(hint, '__name__', hint)}") from None
-    return text
 
 
 def model_size(params) -> tuple[int, int]:
@@ -113,11 +80,30 @@ def final_metrics(run, rundir: RunDir, train_info: dict) -> dict:
     return metrics
 
 
-def _build(method: str, data: str, data_args: dict, config: dict):
+#: entries of a run's request that are not config settings: the user's loss terms and per-ray arrays
+USER_ENTRIES = ("terms", "python_terms", "rays")
+
+
+def _build(method: str, data: str, data_args: dict, request: dict):
     config_cls, run_cls = get_method(method)
     scene = resolve_data(data, **data_args)
+    config, _ = split_term_settings({k: v for k, v in request.items() if k not in USER_ENTRIES})
     config = {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}  # JSON lists -> tuples
     return run_cls(config_cls.for_scene(scene, **config), scene)
+
+
+def add_user_parts(run, terms: dict, settings: dict, rays=None) -> None:
+    """Add the user's loss terms (objects, or ``module:Class`` specs built with ``settings``, name ->
+    {field: value}) and per-ray arrays (:func:`frugal_jax.train.custom.add_rays`) to ``run``."""
+    own = sorted(set(settings) & set(run.objective) - set(terms))
+    if own:
+        raise ValueError(f"{own}: the {run.name} objective's own terms are weighted by its config (and its "
+                         "schedule); --set <term>.<field> sets a term added with --loss")
+    specs = {n: t for n, t in terms.items() if isinstance(t, str)}
+    objects = {n: t for n, t in terms.items() if not isinstance(t, str)}
+    add_terms(run, build_terms(specs, settings, objects))
+    if rays is not None:
+        add_rays(run, rays)
 
 
 def train(method: str, data: str, out: str | Path, *, views: int | None = None, steps: int | None = None,
@@ -125,7 +111,7 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
           overrides: dict | None = None,
           protocol: str | None = None, bounds=None, resume: bool = False,
           overwrite: bool = False, progress: bool = True, eval_every: int = 0, ckpt_every: int = 1000,
-          stop_after: int | None = None) -> dict:
+          stop_after: int | None = None, terms: dict | None = None, rays=None) -> dict:
     """Train ``method`` on ``data`` (a folder or a built-in scene name) into run directory ``out``.
 
     ``seed`` seeds the initialisation and ray sampling; ``scene_seed`` the layout of a built-in scene
@@ -133,10 +119,19 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
     ``protocol`` names a few-shot split of the data (``"dtu"``: DTU's train/test ids); ``bounds``
     gives (near, far) to data that records none (RE10K).
 
+    ``terms`` adds the user's loss terms to the method's objective: name -> a term object (see
+    :mod:`frugal_jax.losses.terms`) or a ``"module:Class"`` spec, whose fields are set by
+    ``overrides`` entries ``"<name>.<field>": value``. ``rays`` adds per-ray arrays to the ray table that
+    every batch samples (:func:`frugal_jax.train.custom.add_rays`). Both are recorded in
+    ``config.json``; a resumed run rebuilds spec terms itself, and needs term objects and arrays given
+    in Python passed again.
+
     Returns:
         the metrics written to ``metrics.json``.
     """
+    terms = dict(terms or {})
     request = {"steps": steps, "preset": preset, **dict(overrides or {}), "seed": seed}
+    request.update(_user_request(terms, rays))
     data_args = {"views": views, "width": width, "height": height, "seed": scene_seed}
     if protocol is not None:  # a named few-shot split (DTU's)
         data_args["protocol"] = protocol
@@ -146,8 +141,11 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
         saved = read_json(Path(out) / "config.json")
         if saved["method"] != method:
             raise ValueError(f"{out}: holds a {saved['method']} run, not {method}")
-        data, data_args, request = saved["data"], saved["data_args"], saved["request"]
+        data, data_args = saved["data"], saved["data_args"]
+        request = _resumed_request(out, saved["request"], terms, rays)
+        terms = {**request.get("terms", {}), **terms}
     run = _build(method, data, data_args, request)
+    add_user_parts(run, terms, split_term_settings(request)[1], rays)
     config = {"method": method, "data": str(data), "data_args": data_args, "request": request,
               "config": dataclasses.asdict(run.cfg)}
     rundir = RunDir.create(out, resume=resume, overwrite=overwrite, config=config)
@@ -156,6 +154,33 @@ def train(method: str, data: str, out: str | Path, *, views: int | None = None, 
     metrics = final_metrics(run, rundir, info)
     rundir.write_metrics(metrics)
     return metrics
+
+
+def _user_request(terms: dict, rays) -> dict:
+    """What config.json records of the user's terms and arrays: the specs, the classes of the objects
+    given in Python, and the arrays' names (None for arrays made by a function of the ray table)."""
+    out = {}
+    specs = {n: t for n, t in terms.items() if isinstance(t, str)}
+    objects = {n: term_spec(t) for n, t in terms.items() if not isinstance(t, str)}
+    if specs:
+        out["terms"] = specs
+    if objects:
+        out["python_terms"] = objects
+    if rays is not None:
+        out["rays"] = None if callable(rays) else sorted(rays)
+    return out
+
+
+def _resumed_request(out, saved: dict, terms: dict, rays) -> dict:
+    """The saved request of a run being resumed, checked against the Python terms and arrays given again."""
+    missing = sorted(set(saved.get("python_terms", {})) - set(terms))
+    if missing:
+        raise ValueError(f"{out}: the run was trained with loss terms given in Python, {missing}; pass them "
+                         "again (terms=...) to resume it")
+    if "rays" in saved and rays is None:
+        raise ValueError(f"{out}: the run was trained with per-ray arrays given in Python; pass them again "
+                         "(rays=...) to resume it")
+    return saved
 
 
 def open_run(run_dir: str | Path):

@@ -1,7 +1,9 @@
 """Shared test settings: float32 JAX on the CPU, a persistent compilation cache for speed, a per-module
 scene cache."""
 
+import importlib.util
 import os
+import sys
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 #: The suite is bound by XLA's compile time (tiny shapes, few steps): LLVM's cheapest optimisation level
@@ -32,3 +34,14 @@ def cache_dir(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("FRUGAL_JAX_CACHE", str(path))
         yield path
+
+
+@pytest.fixture(scope="session")
+def user_terms():
+    """``tests/user_terms.py``: a user's loss terms of each kind, the arrays they read and their checks."""
+    spec = importlib.util.spec_from_file_location("frugal_jax_tests_user_terms",
+                                                  os.path.join(os.path.dirname(__file__), "user_terms.py"))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # before running it: dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module

@@ -34,14 +34,21 @@ def scene_dir(cache_dir, tmp_path_factory):
     return write_scene(make_scene("object", width=16, height=16, views=4, test_views=1), "blender", out)
 
 
+#: the user's loss terms of tests/user_terms.py, as the command line names them
+USER_TERMS = Path(__file__).resolve().parent / "user_terms.py"
+LOSS_FLAGS = ("--loss", f"{USER_TERMS}:OpacityPrior", "--loss", f"probe={USER_TERMS}:RandomProbe",
+              "--set", "opacity_prior.weight=0.01", "--set", "probe.probes=2")
+
+
 @pytest.fixture(scope="module")
 def trained(scene_dir, tmp_path_factory):
-    """(run folder, exit status, stdout) of a 3-step TensoRF run on the tiny scene."""
+    """(run folder, exit status, stdout) of a 3-step TensoRF run on the tiny scene, with two of a user's
+    loss terms added on the command line (so eval, render and bench are checked on such a run)."""
     out = tmp_path_factory.mktemp("runs") / "tiny-run"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):  # capsys is function-scoped
         rc = main(["train", "tensorf", "--data", str(scene_dir), "--steps", "3", "--preset", "fast",
-                   "--no-progress", "--out", str(out)])
+                   "--no-progress", "--out", str(out), *LOSS_FLAGS])
     return out, rc, stdout.getvalue()
 
 
@@ -80,7 +87,7 @@ def test_unknown_set_key_names_it_and_lists_settings(scene_dir, tmp_path, capsys
     assert _train(scene_dir, out, "--set", "learning_rate=0.1") == 2
     msg = _one_error_line(capsys)
     head, listed = msg.split("; settings: ")
-    assert head == "TensoRFConfig has no setting 'learning_rate'"
+    assert head == "TensoRFConfig has no setting 'learning_rate' (an added loss term's is <term>.<field>)"
     assert listed == str(sorted(f.name for f in dataclasses.fields(TensoRFConfig)))
     assert "'lr_grid'" in listed and "'steps'" in listed
     assert not out.exists()
@@ -187,6 +194,30 @@ def test_trained_run_layout(trained, scene_dir):
     config = json.loads((run / "config.json").read_text())
     assert config["method"] == "tensorf" and config["data"] == str(scene_dir)
     assert config["request"]["steps"] == 3 and config["request"]["preset"] == "fast"
+    assert config["request"]["terms"] == {"opacity_prior": f"{USER_TERMS}:OpacityPrior",
+                                          "probe": f"{USER_TERMS}:RandomProbe"}
+    assert config["request"]["opacity_prior.weight"] == "0.01" and config["request"]["probe.probes"] == "2"
+    header = (run / "curve.csv").read_text().splitlines()[0].split(",")
+    assert {"opacity_prior", "probe", "opacity_prior_weights_gap", "probe_draw"} <= set(header)
+
+
+@pytest.mark.parametrize("flags, problem", [
+    (("--loss", "no_such_module_here:Term"), "cannot import 'no_such_module_here'"),
+    (("--loss", f"{USER_TERMS}:NoSuchTerm"), "has no 'NoSuchTerm'"),
+    (("--loss", "missing_file.py:Term"), "missing_file.py: no such file"),
+    (("--loss", "Term"), "expected [name=]module:Class"),
+    (("--loss", f"{USER_TERMS}:OpacityPrior", "--set", "opacity_prior.strength=2"), "has no field ['strength']"),
+    (("--loss", f"{USER_TERMS}:OpacityPrior", "--set", "opacity_prior.weight=heavy"),
+     "opacity_prior.weight: cannot read 'heavy' as a number"),
+    (("--set", "other.weight=1"), "settings for loss terms ['other']"),
+    (("--set", "rgb.weight=2"), "own terms are weighted by its config"),
+    (("--loss", f"rgb={USER_TERMS}:OpacityPrior"), "already has terms named ['rgb']"),
+])
+def test_bad_loss_terms_are_one_line_and_make_no_run(flags, problem, scene_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _train(scene_dir, out, *flags) == 2
+    assert problem in _one_error_line(capsys)
+    assert not out.exists()
 
 
 # ----------------------------------------------------------------------------- eval
@@ -346,7 +377,7 @@ def test_bench_tables_and_plots_finished_runs(trained, tmp_path, capsys):
 
 def test_optional_settings_read_none_or_their_type():
     from frugal_jax.methods.waveplanes import WavePlanesConfig
-    from frugal_jax.runs import parse_overrides
+    from frugal_jax.settings import parse_overrides
 
     assert parse_overrides(WavePlanesConfig, ["refit_agree_mse=none"]) == {"refit_agree_mse": None}
     assert parse_overrides(WavePlanesConfig, ["refit_agree_mse=2e-3"]) == {"refit_agree_mse": 0.002}

@@ -35,7 +35,7 @@ def _scale_weights(w) -> jax.Array:
 
 
 class PerScale(eqx.Module):
-    """``sum_s scale_weights[s] * term(out[source][s], batch, params)``.
+    """``sum_s scale_weights[s] * term(out[source][s], batch, params, key_s)`` (one key per scale).
 
     Attributes:
         term: a single-scale term (its own weight is ignored; this wrapper's counts).
@@ -53,12 +53,13 @@ class PerScale(eqx.Module):
         if self.source not in SOURCES:
             raise ValueError(f"PerScale: source must be one of {SOURCES}, not {self.source!r}")
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         outs = out[self.source]
         if len(outs) != self.scale_weights.shape[0]:
             raise ValueError(f"PerScale: {len(outs)} scales rendered but {self.scale_weights.shape[0]} weights")
         sub = batch.get("novel", {}) if self.source == "novel" else batch
-        return sum(self.scale_weights[s] * self.term(o, sub, params) for s, o in enumerate(outs))
+        keys = [None] * len(outs) if key is None else list(jax.random.split(key, len(outs)))
+        return sum(self.scale_weights[s] * self.term(o, sub, params, keys[s]) for s, o in enumerate(outs))
 
 
 def _errors(depths, batch_rays: dict, views: dict, src_rgb, ndc: bool, near: float):
@@ -111,7 +112,7 @@ class GeometricAdaptation(eqx.Module):
         if self.depth not in DEPTHS:
             raise ValueError(f"GeometricAdaptation: depth must be one of {DEPTHS}, not {self.depth!r}")
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         views = batch["views"]
         train = out["scales"]
         depths = [o["depth"] for o in train]

@@ -1,7 +1,7 @@
 """Few-shot regularisers: distortion, occlusion, depth smoothness, depth priors, sample sparsity.
 
 Pure per-ray / per-patch functions first, then the loss terms (``eqx.Module`` with a
-``weight`` and ``__call__(out, batch, params) -> scalar``) that read the renderer's
+``weight`` and ``__call__(out, batch, params, key) -> scalar``) that read the renderer's
 output dict (see ``frugal_jax.render.volume.render_rays``) and the batch dict.
 
 Sources (formulas from the papers, code written here):
@@ -278,7 +278,7 @@ class Distortion(eqx.Module):
     weight: jax.Array = eqx.field(default_factory=lambda: as_weight(1.0), converter=as_weight)
     normalize: bool = eqx.field(default=False, static=True)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         t = _require(out, "t", "Distortion")
         w = _require(out, "weights", "Distortion")
 
@@ -303,7 +303,7 @@ class Occlusion(eqx.Module):
     wb_prior: bool = eqx.field(default=False, static=True)
     wb_range: int = eqx.field(default=20, static=True)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         sigma = _require(out, "sigma", "Occlusion",
                          "FreeNeRF penalises per-sample densities; render with an output that includes sigma (B, N)")
         wb = black_white_mask(_require(batch, "rgb", "Occlusion with wb_prior")) if self.wb_prior else None
@@ -318,7 +318,7 @@ class DepthSmoothness(eqx.Module):
     patch_size: int = eqx.field(default=8, static=True)
     key: str = eqx.field(default="depth", static=True)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         d = _require(out, self.key, "DepthSmoothness")
         s = self.patch_size
         if d.size % (s * s):
@@ -335,7 +335,7 @@ class PearsonDepth(eqx.Module):
     patch_size: int | None = eqx.field(default=None, static=True)
     n_groups: int | None = eqx.field(default=None, static=True)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         pred = _require(out, "depth", "PearsonDepth")
         mono = _require(batch, "mono_depth", "PearsonDepth")
         if self.n_groups is not None:
@@ -353,7 +353,7 @@ class SparseDepth(eqx.Module):
 
     weight: jax.Array = eqx.field(default_factory=lambda: as_weight(1.0), converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         target = _require(batch, "sparse_depth", "SparseDepth")
         mask = batch.get("sparse_mask", target > 0)
         return sparse_depth_loss(_require(out, "depth", "SparseDepth"), target, mask)
@@ -365,5 +365,5 @@ class SampleDensityL1(eqx.Module):
 
     weight: jax.Array = eqx.field(default_factory=lambda: as_weight(1.0), converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return density_l1_samples(_require(out, "sigma", "SampleDensityL1"))

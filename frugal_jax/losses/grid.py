@@ -14,7 +14,7 @@ class DensityL1(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return density_l1(params)
 
 
@@ -23,7 +23,7 @@ class DensityTV(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return plane_tv(params.density_planes)
 
 
@@ -32,7 +32,7 @@ class AppearanceTV(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return plane_tv(params.app_planes)
 
 
@@ -41,7 +41,7 @@ class GridTV(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return params.total_variation()
 
 

@@ -65,7 +65,7 @@ class PlaneTV(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return total_plane_tv(params)
 
 
@@ -75,7 +75,7 @@ class TimeSmoothness(eqx.Module):
     weight: jax.Array = eqx.field(converter=as_weight)
     directional: bool = eqx.field(static=True, default=False)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         if self.directional:
             return directional_time_smoothness(params)
         return total_time_smoothness(params)
@@ -86,5 +86,5 @@ class TimeL1(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return params.time_l1()

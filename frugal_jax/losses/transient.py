@@ -1,6 +1,6 @@
 """Loss terms of surface reconstruction from lidar transients (Transientangelo) and its baselines.
 
-Every term follows :mod:`frugal_jax.losses.terms`: ``term(out, batch, params) -> scalar``.
+Every term follows :mod:`frugal_jax.losses.terms`: ``term(out, batch, params, key) -> scalar``.
 The keys they read:
 
 * ``out["transient"]`` (B, T, C) rendered transient, divided by the measurement scale (so
@@ -63,7 +63,7 @@ class HDRTransient(eqx.Module):
 
     weight: jax.Array = _W(1.0)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return hdr_transient_l1(out["transient"], batch["transient"], batch["active"])
 
 
@@ -82,7 +82,7 @@ class CoarseHDRTransient(eqx.Module):
     weight: jax.Array = _W(1.0)
     factor: int = eqx.field(default=16, static=True)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return hdr_transient_l1(pool_bins(out["transient"], self.factor), pool_bins(batch["transient"], self.factor),
                                 batch["active"])
 
@@ -92,7 +92,7 @@ class Reflectivity(eqx.Module):
 
     weight: jax.Array = _W(3e-3)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return jnp.mean(jnp.abs(jnp.sum(out["transient"], axis=-2) - jnp.sum(batch["transient"], axis=-2)))
 
 
@@ -101,7 +101,7 @@ class SpaceCarving(eqx.Module):
 
     weight: jax.Array = _W(7e-3)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return jnp.mean(jnp.sum(out["weight_hist"] * batch["empty"], axis=-1))
 
 
@@ -110,7 +110,7 @@ class WeightVariance(eqx.Module):
 
     weight: jax.Array = _W(1e-3)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         p = out["patch"]
         best = jnp.argmax(p["weights"], axis=-1)
         centre = jax.lax.stop_gradient(jnp.take_along_axis(p["t"], best[:, None], axis=-1)[:, 0])
@@ -123,7 +123,7 @@ class Sparsity(eqx.Module):
     weight: jax.Array = _W(3e-7)
     scale: float = 100.0
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return jnp.mean(jnp.exp(-self.scale * jnp.abs(batch["sparse_sdf"])))
 
 
@@ -132,7 +132,7 @@ class Eikonal(eqx.Module):
 
     weight: jax.Array = _W(1e-5)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return eikonal_loss(out["gradients"].reshape(-1, 3))
 
 
@@ -141,7 +141,7 @@ class ImageL1(eqx.Module):
 
     weight: jax.Array = _W(1.0)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return jnp.mean(jnp.abs(out["rgb"] - batch["rgb"]))
 
 
@@ -150,7 +150,7 @@ class MonoDepth(eqx.Module):
 
     weight: jax.Array = _W(0.1)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         mask = batch["mono_mask"]
         depth = out["depth"]
         w, q = jax.lax.stop_gradient(scale_shift_fit(depth, batch["mono_depth"], mask))
@@ -162,7 +162,7 @@ class MonoNormal(eqx.Module):
 
     weight: jax.Array = _W(0.05)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         n = safe_normalize(out["normal"])
         prior = batch["mono_normal"]
         per_ray = jnp.sum(jnp.abs(n - prior), axis=-1) + (1.0 - jnp.sum(n * prior, axis=-1))

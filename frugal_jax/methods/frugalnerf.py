@@ -198,8 +198,9 @@ def novel_poses(scene: Scene, n: int, seed: int) -> np.ndarray:
     return cameras.jittered_sphere_poses(train, centre, n, rng)
 
 
-def view_data(scene: Scene, rays: dict, seed: int, n_poses: int, mono: bool = False) -> dict:
-    """Arrays a step reads: training images and cameras, each view's nearest other view, unseen poses."""
+def view_data(scene: Scene, seed: int, n_poses: int, mono: bool = False) -> dict:
+    """Arrays a step reads besides the ray table: training images and cameras, each view's nearest other
+    view, unseen poses (and the monocular depth of every training ray)."""
     ids = np.asarray(scene.train_ids)
     if len(ids) < 2:
         raise ValueError(f"FrugalNeRF needs at least 2 training views (geometric adaptation reprojects into "
@@ -214,17 +215,18 @@ def view_data(scene: Scene, rays: dict, seed: int, n_poses: int, mono: bool = Fa
             raise ValueError(f"mono_weight > 0 needs monocular depth maps next to the training images "
                              f"(<image stem>.depth.npy or .depth.exr); {scene.path or scene.name} has none")
         extra["mono"] = jnp.asarray(scene.mono_depth[ids].reshape(-1), jnp.float32)
-    return {**extra, "origins": rays["origins"], "directions": rays["directions"], "rgb": rays["rgb"],
-            "images": jnp.asarray(scene.images[ids], jnp.float32), "K": jnp.asarray(scene.intrinsics[ids], jnp.float32),
+    return {**extra, "images": jnp.asarray(scene.images[ids], jnp.float32), "K": jnp.asarray(scene.intrinsics[ids], jnp.float32),
             "c2w": jnp.asarray(c2w), "nearest": nearest_views(c2w),
             "novel_c2w": jnp.asarray(poses), "novel_K": jnp.asarray(scene.intrinsics[ids[0]], jnp.float32),
             "novel_nearest": jnp.asarray(d_novel.argmin(1), jnp.int32)}
 
 
 def sample_train_batch(key, data: dict, plan: StepPlan):
-    """Random training rays with their patches: (batch, origins, directions)."""
+    """Random training rays with their patches: (batch, origins, directions). The batch holds a row of
+    every array of the ray table ``data["rays"]`` for each ray, the views and the rays' patches."""
     H, W, B = plan.height, plan.width, plan.batch_rays
-    idx = jax.random.randint(key, (B,), 0, data["rgb"].shape[0])
+    rays = data["rays"]
+    idx = jax.random.randint(key, (B,), 0, rays["rgb"].shape[0])
     view, pix = idx // (H * W), idx % (H * W)
     centre = jnp.stack([pix % W + 0.5, pix // W + 0.5], axis=-1).astype(jnp.float32)
     uv = centre[:, None, :] + patch_offsets(plan.patch_size)[None]
@@ -233,9 +235,10 @@ def sample_train_batch(key, data: dict, plan: StepPlan):
         batch_mono = {"mono_depth": data["mono"][idx], "mono_group": view}
     else:
         batch_mono = {}
-    batch = {**batch_mono, "rgb": data["rgb"][idx], "views": {k: data[k] for k in ("images", "K", "c2w")},
+    batch = {**{k: v[idx] for k, v in rays.items()}, **batch_mono,
+             "views": {k: data[k] for k in ("images", "K", "c2w")},
              "patch": {"src": view, "dst": data["nearest"][view], "uv": uv, "rgb": rgb}}
-    return batch, data["origins"][idx], data["directions"][idx]
+    return batch, batch["origins"], batch["directions"]
 
 
 def sample_novel_batch(key, data: dict, plan: StepPlan):
@@ -282,8 +285,8 @@ def frugal_loss(params, key, grid, data: dict, objective: dict, plan: StepPlan, 
         batch["novel"], no, nd = constrain_rays(*sample_novel_batch(k_novel, data, plan), mesh)
         novel_outs = tuple(render_rays(f, grid, no, nd, keys[len(fields) + i], s, randomize=True)
                            for i, (f, s) in enumerate(zip(fields, plan.novel_settings)))
-    total, values = evaluate(objective, {"scales": outs, "novel": novel_outs}, batch, params)
-    fine = outs[0]
+    fine = outs[0]  # the standard outputs are the full-resolution scale's
+    total, values = evaluate(objective, {**fine, "scales": outs, "novel": novel_outs}, batch, params, key)
     logs = dict(values, psnr=mse_to_psnr(jnp.mean((fine["rgb"] - batch["rgb"]) ** 2)),
                 occupied=fine["occupied"], density_overflow=fine["density_overflow"],
                 color_overflow=fine["color_overflow"], density_evals=fine["density_evals"],
@@ -321,6 +324,9 @@ def frugal_objective(cfg: FrugalNeRFConfig, scene: Scene, l1_weight: float) -> d
 class FrugalNeRFRun(TensoRFRun):
     """A FrugalNeRF run: TensoRF's schedule (grid growth, alpha mask, budgets) with the multi-scale loss.
 
+    Loss terms see the full-resolution scale's standard outputs (``rgb``, ``depth``, ``opacity``,
+    ``weights``, ``t``), plus ``out["scales"]`` (one output per scale factor, finest first) and
+    ``out["novel"]`` (the same for the unseen-pose rays, ``batch["novel"]``; empty without them).
     Extra curve columns: the coarse scales' training PSNR (``psnr_x<f>``), the pseudo-depth
     acceptance rate (``geo_accept``) and which scale won (``geo_pick_<s>``).
     """
@@ -330,12 +336,8 @@ class FrugalNeRFRun(TensoRFRun):
 
     def __init__(self, cfg: FrugalNeRFConfig, scene: Scene):
         super().__init__(cfg, scene)
-        self.data = on_mesh(view_data(scene, self.rays, cfg.seed, cfg.novel_poses, mono=cfg.mono_weight > 0),
-                            self.mesh)
-        S = len(cfg.scale_factors)
-        self.curve_extras = tuple(f"psnr_x{f}" for f in cfg.scale_factors[1:])
-        if "geo" in self.objective:
-            self.curve_extras += ("geo_accept", *(f"geo_pick_{s}" for s in range(S)))
+        self.data = on_mesh(view_data(scene, cfg.seed, cfg.novel_poses, mono=cfg.mono_weight > 0), self.mesh)
+        self.curve_extras = tuple(f"psnr_x{f}" for f in cfg.scale_factors[1:])  # the terms' logs follow
 
     def initial_objective(self) -> dict:
         return frugal_objective(self.cfg, self.scene, self.l1_weight(0))
@@ -344,7 +346,7 @@ class FrugalNeRFRun(TensoRFRun):
         """Training rays and unseen-pose rays: both are split over ``cfg.devices``."""
         return {"batch_rays": self.cfg.batch_rays, "novel_rays": self.cfg.novel_rays}
 
-    def scheduled_objective(self) -> dict:
+    def step_objective(self) -> dict:
         """The objective at the current step: coarse colour weights decay, distortion grows."""
         cfg, obj = self.cfg, dict(self.objective)
         g = cfg.lr_factor() ** self.step
@@ -369,7 +371,11 @@ class FrugalNeRFRun(TensoRFRun):
                              width=self.scene.width, ndc=self.scene.ndc)
 
     def step_args(self) -> tuple:
-        return self.data, self.scheduled_objective(), self.plan, self.mesh
+        return self.step_data(), self.step_objective(), self.plan, self.mesh
+
+    def step_data(self) -> dict:
+        """What a step samples from: the ray table (``data["rays"]``) and the views' arrays."""
+        return {**self.data, "rays": self.rays}
 
     def render_view(self, view: int | None = None, c2w=None, K=None, factor: int = 1) -> dict:
         """Render at the full grid (``factor`` 1, the test-time model) or at a coarser scale."""

@@ -311,7 +311,8 @@ class Sizes(eqx.Module):
     sparse_points: int = eqx.field(static=True)
 
 
-RAY_KEYS = ("origins", "directions", "rgb", "transient", "active", "empty", "mono_depth", "mono_normal", "mono_mask")
+#: entries of a step's data that are not rows of the ray table (scales, the unseen-pose rays)
+STEP_CONSTANTS = ("transient_scale", "image_scale", "patch_origins", "patch_directions")
 
 
 def _patch_indices(key, sizes: Sizes, n_poses: int):
@@ -337,7 +338,7 @@ def surface_loss(params, key, data, objective, geo: Geometry, sizes: Sizes, step
     ``mesh``'s devices, if any). Returns (total, logs)."""
     k_idx, k_patch, k_jit, k_sparse = jax.random.split(key, 4)
     B = sizes.batch_rays
-    batch = random_batch(k_idx, {k: data[k] for k in RAY_KEYS if k in data}, B, mesh)
+    batch = random_batch(k_idx, {k: v for k, v in data.items() if k not in STEP_CONSTANTS}, B, mesh)
     o, d = batch["origins"], batch["directions"]
     if sizes.n_patches:
         pidx = _patch_indices(k_patch, sizes, data["patch_origins"].shape[0] // (sizes.height * sizes.width))
@@ -359,7 +360,7 @@ def surface_loss(params, key, data, objective, geo: Geometry, sizes: Sizes, step
         lo, hi = params.aabb[0], params.aabb[1]
         x = lo + (hi - lo) * jax.random.uniform(k_sparse, (sizes.sparse_points, 3))
         batch["sparse_sdf"] = params.sdf(x, levels)
-    total, values = evaluate(objective, out, batch, params)
+    total, values = evaluate(objective, out, batch, params, key)
     image = out["rgb"] if geo.field_kind == "sdf" and "rgb" in objective else _image_from_transient(
         out["transient"] * data["transient_scale"], data["image_scale"])
     mse = jnp.mean(jnp.square(jax.lax.stop_gradient(image) - batch["rgb"]))
@@ -401,7 +402,9 @@ class SurfaceRun:
         if cfg.sample_in_bins:
             near, far = measured_window(near, far, t0, n_bins, bin_width)
         self.geo = Geometry(cfg.field, cfg.n_samples, n_bins, bin_width, t0, sigma, near, far)
-        self.rays = self._training_data(measured, integrated, train, sigma)  # every ray table of a step
+        data = self._training_data(measured, integrated, train, sigma)
+        self.rays = {k: v for k, v in data.items() if k not in STEP_CONSTANTS}  # one row per training ray
+        self.constants = {k: data[k] for k in STEP_CONSTANTS if k in data}
         self.objective = build_objective(cfg)
         uses_patches = any(k in self.objective for k in ("weight_variance", "depth_smoothness"))
         self.sizes = Sizes(cfg.batch_rays, cfg.patch_size, cfg.n_patches if uses_patches else 0, scene.height,
@@ -409,9 +412,9 @@ class SurfaceRun:
                                                     cfg.level_update_steps),
                            (cfg.anneal_steps, cfg.anneal_start), cfg.batch_rays if "sparsity" in self.objective else 0)
         if self.sizes.n_patches:
-            self.rays.update(self._unseen_rays(train))
+            self.constants.update(self._unseen_rays(train))
         self.mesh = method_mesh(cfg.devices, **self.ray_batches())
-        self.rays = on_mesh(self.rays, self.mesh)
+        self.rays, self.constants = on_mesh((self.rays, self.constants), self.mesh)
         key = jax.random.PRNGKey(cfg.seed)
         k_field, k_state = jax.random.split(key)
         field = build_field(cfg, np.asarray(scene.bbox, np.float32), k_field)
@@ -464,9 +467,14 @@ class SurfaceRun:
         s = self.sizes
         return {"batch_rays": s.batch_rays, **({"patch_rays": s.n_patches * s.patch_size ** 2} if s.n_patches else {})}
 
+    def step_objective(self) -> dict:
+        """The objective the next step evaluates."""
+        return self.objective
+
     def train_step(self) -> dict:
         self.state = on_mesh(self.state, self.mesh)
-        self.state, logs = self._train_step(self.state, self.rays, self.objective, self.geo, self.sizes,
+        data = {**self.rays, **self.constants}
+        self.state, logs = self._train_step(self.state, data, self.step_objective(), self.geo, self.sizes,
                                             jnp.asarray(self.step, jnp.float32), self.mesh)
         return {k: float(v) for k, v in logs.items()}
 
@@ -477,6 +485,12 @@ class SurfaceRun:
     # -- rendering --------------------------------------------------------------------------------
     def _levels(self):
         return active_levels(jnp.asarray(self.step, jnp.float32), self.sizes.levels)
+
+    def ray_renderer(self):
+        """The run's renderer as a differentiable ``(params, origins, directions) -> outputs`` (no jitter;
+        the hash levels active at the current step; ``transient`` in physical units)."""
+        geo, step, total, levels = self.geo, jnp.asarray(self.step, jnp.float32), self.sizes.total_steps, self._levels()
+        return lambda params, o, d: render_surface(params, geo, o, d, jax.random.PRNGKey(0), False, step, total, levels)
 
     def render_rays(self, o, d, field=None) -> dict:
         """Render (M, 3) rays in chunks: gamma image, depth, opacity, transient (physical units)."""

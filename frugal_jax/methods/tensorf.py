@@ -169,7 +169,7 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
     k_idx, k_jit = jax.random.split(key)
     batch = random_batch(k_idx, rays, batch_rays, mesh)
     out = render_rays(params, grid, batch["origins"], batch["directions"], k_jit, settings, randomize=True)
-    total, values = evaluate(objective, out, batch, params)
+    total, values = evaluate(objective, out, batch, params, key)
     logs = dict(values, psnr=mse_to_psnr(values["rgb"]) if "rgb" in values else jnp.nan, **render_counts(out))
     return total, logs
 
@@ -308,9 +308,20 @@ class TensoRFRun:
         self.grow_budgets(logs)
         return logs
 
+    def step_objective(self) -> dict:
+        """The objective the next step evaluates (its weights at this step of the schedule)."""
+        return self.objective
+
     def step_args(self) -> tuple:
         """The arguments of ``loss_fn`` after the grid (the mesh last)."""
-        return self.rays, self.objective, self.settings, self.cfg.batch_rays, self.mesh
+        return self.rays, self.step_objective(), self.settings, self.cfg.batch_rays, self.mesh
+
+    def ray_renderer(self):
+        """The run's renderer as a differentiable ``(params, origins, directions) -> outputs`` (no jitter;
+        the current occupancy grid and budgets)."""
+        grid, settings = self.grid, self.settings
+        return lambda params, o, d: render_rays(params, grid, o, d, jax.random.PRNGKey(0), settings,
+                                                randomize=False)
 
     def render_view(self, view: int | None = None, c2w=None, K=None) -> dict:
         """Render a scene view, or any pose c2w (4, 4) with intrinsics K (3, 3), to (H, W, ...) images."""

@@ -171,7 +171,7 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
     batch = random_batch(k_idx, rays, batch_rays, mesh)
     out = render_rays(planes_of(params), grid, batch["origins"], batch["directions"], k_jit, settings,
                       randomize=True, times=batch.get("times"))
-    total, values = evaluate(objective, out, batch, params)
+    total, values = evaluate(objective, out, batch, params, key)
     return total, dict(values, psnr=mse_to_psnr(values["rgb"]), **render_counts(out))
 
 
@@ -295,17 +295,28 @@ class PlaneRun:
         if (self.density_budget, self.color_budget) != old:
             self._refresh_settings()
 
+    def step_objective(self) -> dict:
+        """The objective the next step evaluates."""
+        return self.objective
+
     def train_step(self) -> dict:
         if self.step in self.cfg.occupancy_steps:
             self.update_occupancy()
         self.state, self.grid = on_mesh((self.state, self.grid), self.mesh)
-        self.state, logs = self._train_step(self.state, self.grid, self.rays, self.objective, self.settings,
+        self.state, logs = self._train_step(self.state, self.grid, self.rays, self.step_objective(), self.settings,
                                             self.cfg.batch_rays, self.mesh)
         logs = {k: float(v) for k, v in logs.items()}
         self.grow_budgets(logs)
         return logs
 
     # -- rendering ------------------------------------------------------------------------------
+    def ray_renderer(self):
+        """The run's renderer as a differentiable ``(params, origins, directions, times=None) -> outputs``
+        (no jitter; the current occupancy grid and budgets)."""
+        grid, settings = self.grid, self.settings
+        return lambda params, o, d, times=None: render_rays(planes_of(params), grid, o, d, jax.random.PRNGKey(0),
+                                                            settings, randomize=False, times=times)
+
     def render_view(self, view: int | None = None, c2w=None, K=None, time: float | None = None, field=None) -> dict:
         """Render a scene view (at its capture time), or any pose c2w / K at ``time`` in [0, 1].
 

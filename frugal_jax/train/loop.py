@@ -1,7 +1,9 @@
 """The training loop shared by every method: progress, curve, evaluation, checkpoints, resume.
 
 A *run* object (e.g. :class:`frugal_jax.methods.tensorf.TensoRFRun`) provides:
-``step`` (int), ``objective`` (dict of terms), ``train_step() -> logs``,
+``step`` (int), ``objective`` (dict of terms), ``step_objective()`` (the objective the next step
+evaluates, with its scheduled weights), ``rays`` (the training ray table a batch samples, see
+:mod:`frugal_jax.train.custom`), ``mesh``, ``train_step() -> logs``,
 ``render_view(view) -> images``, ``checkpoint_tree()``, ``checkpoint_meta()``,
 ``like_tree(meta)`` and ``restore(tree, meta)``. The loop owns time keeping,
 files and signals, so every method gets the same run directory.
@@ -9,6 +11,7 @@ files and signals, so every method gets the same run directory.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import time
 import warnings
@@ -52,10 +55,14 @@ class Interrupted(RuntimeError):
     """Training stopped by a signal after writing a checkpoint."""
 
 
-def curve_terms(run) -> list[str]:
-    """Curve columns between ``seconds`` and ``test_psnr``: total, each loss term, render statistics, then
-    the method's own logs (``run.curve_extras``, e.g. FrugalNeRF's pseudo-depth acceptance rate)."""
-    return ["loss", *run.objective.keys(), *STAT_COLUMNS, *getattr(run, "curve_extras", ())]
+def curve_terms(run, logs: dict) -> list[str]:
+    """Curve columns between ``seconds`` and ``test_psnr``: total, each loss term, render statistics, the
+    method's own logs (``run.curve_extras``, e.g. FrugalNeRF's coarse-scale PSNRs), then every log a
+    term returned (``"<term>_<key>"``, e.g. FrugalNeRF's pseudo-depth acceptance rate ``geo_accept``)
+    in the first step's ``logs``."""
+    columns = ["loss", *run.objective.keys(), *STAT_COLUMNS, *getattr(run, "curve_extras", ())]
+    prefixes = tuple(f"{name}_" for name in run.objective)
+    return columns + [k for k in logs if k.startswith(prefixes) and k not in columns]
 
 
 #: what the training has cost so far, carried in each checkpoint so that a resumed run adds to it
@@ -131,13 +138,17 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
         return {"train_seconds": train_seconds, "compile_seconds": before["compile_seconds"] + compiles.seconds,
                 "train_programs": before["train_programs"] + compiles.programs(STEP_NAME),
                 "compiled_programs": before["compiled_programs"] + compiles.programs()}
-    with rundir.curve(curve_terms(run), resume_step=start if rundir.resumed else None) as curve, _StopFlag() as flag:
+    with contextlib.ExitStack() as files, _StopFlag() as flag:
+        curve = None  # opened after the first step, whose logs name the terms' columns
         while run.step < steps:
             t0 = time.perf_counter()
             with compiles:
                 logs = run.train_step()
             train_seconds += time.perf_counter() - t0
             step = run.step
+            if curve is None:
+                curve = files.enter_context(rundir.curve(curve_terms(run, logs),
+                                                         resume_step=start if rundir.resumed else None))
             for k in dropped:
                 dropped[k] += logs[k]
             if "color_evals" in logs and start == 0:  # a run that shaded before a resume is not stuck

@@ -163,7 +163,7 @@ def test_per_scale_is_the_weighted_sum_and_evaluate_reports_term_logs(scene):
 class _Logged(eqx.Module):  # a term returning (value, logs)
     weight: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(1.0))
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key=None):
         return jnp.asarray(3.0), {"rate": jnp.asarray(0.25)}
 
 

@@ -1,5 +1,7 @@
 """Loss terms compose as a dict: totals are weighted sums, weights are traced, user terms plug in."""
 
+import zlib
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -8,6 +10,7 @@ import pytest
 
 from frugal_jax.data import make_scene
 from frugal_jax.losses import DensityL1, Photometric, as_weight, evaluate, reweight
+from frugal_jax.losses.terms import term_key
 from frugal_jax.methods.tensorf import TensoRFConfig, TensoRFRun
 
 
@@ -16,8 +19,26 @@ class OpacityPrior(eqx.Module):
 
     weight: jax.Array = eqx.field(converter=as_weight)
 
-    def __call__(self, out, batch, params):
+    def __call__(self, out, batch, params, key):
         return jnp.mean(out["opacity"] * (1.0 - out["opacity"]))
+
+
+class Draw(eqx.Module):
+    """A term that returns a uniform draw of its key."""
+
+    weight: jax.Array = eqx.field(converter=as_weight, default=1.0)
+
+    def __call__(self, out, batch, params, key):
+        return jax.random.uniform(key)
+
+
+class ThreeArguments(eqx.Module):
+    """A term written for the old protocol (no key)."""
+
+    weight: jax.Array = eqx.field(converter=as_weight, default=1.0)
+
+    def __call__(self, out, batch, params):
+        return jnp.asarray(0.0)
 
 
 def test_total_is_the_weighted_sum_and_values_are_unweighted():
@@ -29,6 +50,24 @@ def test_total_is_the_weighted_sum_and_values_are_unweighted():
     assert float(values["rgb"]) == pytest.approx(mse)
     assert float(values["opacity"]) == pytest.approx(0.25 * 0.75)
     assert float(total) == pytest.approx(mse + 0.5 * 0.1875)
+
+
+def test_each_term_gets_its_own_key_from_its_name():
+    key = jax.random.PRNGKey(7)
+    _, a = evaluate({"x": Draw(), "y": Draw()}, {}, {}, None, key)
+    _, b = evaluate({"y": Draw(), "z": Draw(), "x": Draw()}, {}, {}, None, key)
+    assert float(a["x"]) == float(b["x"]) and float(a["y"]) == float(b["y"])  # other terms change nothing
+    assert len({float(a["x"]), float(a["y"]), float(b["z"])}) == 3
+    expected = jax.random.uniform(jax.random.fold_in(key, zlib.crc32(b"x") & 0x7FFFFFFF))
+    assert float(a["x"]) == float(expected) == float(jax.random.uniform(term_key(key, "x")))
+    _, c = evaluate({"x": Draw()}, {}, {}, None, jax.random.PRNGKey(8))
+    assert float(c["x"]) != float(a["x"])
+
+
+def test_a_term_without_a_key_argument_is_named_in_the_error():
+    with pytest.raises(TypeError, match=r"loss term 'old' \(ThreeArguments\): __call__ must take \(out, batch, "
+                                        r"params, key\)"):
+        evaluate({"old": ThreeArguments()}, {}, {}, None, jax.random.PRNGKey(0))
 
 
 def test_reweight_changes_one_weight_and_refuses_unknown_names():

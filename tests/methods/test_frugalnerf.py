@@ -60,7 +60,7 @@ def run(scene_dir):
 
 
 def test_training_patches_are_the_images_pixels(run):
-    batch, o, d = jax.jit(lambda k: sample_train_batch(k, run.data, run.plan))(jax.random.PRNGKey(3))
+    batch, o, d = jax.jit(lambda k: sample_train_batch(k, run.step_data(), run.plan))(jax.random.PRNGKey(3))
     p = batch["patch"]
     H, W = run.scene.height, run.scene.width
     ims = np.asarray(run.data["images"])
@@ -81,7 +81,7 @@ def test_training_patches_are_the_images_pixels(run):
 
 
 def test_novel_patches_are_square_blocks_of_an_unseen_pose(run):
-    batch, o, d = jax.jit(lambda k: sample_novel_batch(k, run.data, run.plan))(jax.random.PRNGKey(5))
+    batch, o, d = jax.jit(lambda k: sample_novel_batch(k, run.step_data(), run.plan))(jax.random.PRNGKey(5))
     p = batch["patch"]
     uv = np.asarray(p["uv"])[:, 0].reshape(-1, 4, 2)
     np.testing.assert_allclose(uv[:, 1] - uv[:, 0], [[1, 0]] * len(uv))

@@ -13,6 +13,8 @@ from frugal_jax.data import load_scene, make_scene, write_scene
 from frugal_jax.methods import get_method
 from frugal_jax.methods.surface import measured_window
 from frugal_jax.methods.transientangelo import LOW_PHOTON_REFLECTIVITY, SURFACE_METHODS
+from frugal_jax.train.custom import add_rays, add_terms
+from frugal_jax.train.loop import curve_terms
 
 TINY = {"batch_rays": 64, "n_samples": 32, "n_patches": 1, "unseen_poses": 4, "mcubes_resolution": 24,
         "eval_chunk": 144, "n_levels": 4, "log2_table_size": 10, "max_resolution": 48, "start_level": 2}
@@ -52,12 +54,19 @@ def test_measured_window_is_the_bins_range_of_distances():
 
 
 @pytest.mark.parametrize("name", sorted(OBJECTIVES))
-def test_objective_steps_and_render(name, scene):
+def test_objective_steps_and_render(name, scene, user_terms):
+    """Each method trains with its own terms and a user's three (``tests/user_terms.py``), renders and
+    counts its FLOPs."""
     config_cls, run_cls = get_method(name)
     run = run_cls(config_cls.for_scene(scene, steps=STEPS, preset="fast", **TINY), scene)
     assert set(run.objective) == OBJECTIVES[name]
+    add_terms(run, user_terms.terms())
+    add_rays(run, user_terms.user_rays)
     for _ in range(STEPS):
+        objective = run.step_objective()
         logs = run.train_step()
+        user_terms.check_logs(logs, objective)
+    assert set(user_terms.COLUMNS) <= set(curve_terms(run, logs))  # the columns fit writes to curve.csv
     assert run.step == STEPS
     for term in run.objective:
         assert np.isfinite(logs[term]), (name, term, logs[term])

@@ -7,6 +7,11 @@ tiny configs put grid events (upsampling, alpha masks, occupancy updates, NeRF2M
 switch) on both sides of the stop, so the checkpoint must carry the state they leave behind.
 NeRF2Mesh runs on the forward-facing scene, where its mesh stage is the geometry only (cheap).
 A method added to the registry needs an entry in TINY: without one its tests fail, they are not skipped.
+
+Every run also carries a user's three loss terms (``tests/user_terms.py``: one on the standard outputs,
+one on per-ray arrays the user added, one drawing from its key), plugged in through ``runs.train``: their
+columns reach the curve, their random draws resume bit for bit, and the loss is their weighted sum with
+the method's own terms.
 """
 
 import json
@@ -21,7 +26,7 @@ from frugal_jax.data import make_scene, write_scene
 from frugal_jax.io import inspect_checkpoint, read_curve
 from frugal_jax.methods import METHODS
 from frugal_jax.methods.transientangelo import SAME_RUN_AS
-from frugal_jax.train.loop import Interrupted
+from frugal_jax.train.loop import Interrupted, fit
 
 STEPS, STOP, EVAL_EVERY, SIZE = 8, 5, 4, 16
 #: built-in scene -> (writer format, make_scene arguments)
@@ -69,10 +74,11 @@ def scene_dirs(tmp_path_factory):
             for kind, (fmt, args) in SCENES.items()}
 
 
-def train(method: str, scene_dirs, out, **kwargs) -> dict:
+def train(method: str, scene_dirs, out, user_terms, **kwargs) -> dict:
     scene, views, overrides = tiny_setup(method)
     return runs.train(method, str(scene_dirs[scene]), out, views=views, steps=STEPS, preset="fast",
-                      overrides=overrides, progress=False, eval_every=EVAL_EVERY, ckpt_every=STEPS, **kwargs)
+                      overrides=overrides, progress=False, eval_every=EVAL_EVERY, ckpt_every=STEPS,
+                      terms=user_terms.terms(), rays=user_terms.user_rays, **kwargs)
 
 
 def signal_at(run_cls, step: int, signum: int):
@@ -106,32 +112,39 @@ def test_methods_not_run_share_a_tested_run_class():
 
 
 @pytest.fixture(scope="module", params=sorted(set(METHODS) - set(SAME_RUN_AS)))
-def runs_of(request, scene_dirs, tmp_path_factory):
-    """One method's uninterrupted run and its stopped-then-resumed twin: their folders and the stop."""
+def runs_of(request, scene_dirs, tmp_path_factory, user_terms):
+    """One method's uninterrupted run and its stopped-then-resumed twin: their folders, the stop, and
+    the logs of one more step of the uninterrupted run with the objective it evaluated."""
     method = request.param
     root = tmp_path_factory.mktemp(method)
-    train(method, scene_dirs, root / "full")
+    trained = []
+    with pytest.MonkeyPatch.context() as patch:  # keep the run object (its step is compiled already)
+        patch.setattr(runs, "fit", lambda run, *a, **k: trained.append(run) or fit(run, *a, **k))
+        train(method, scene_dirs, root / "full", user_terms)
+    run = trained[0]
+    objective = run.step_objective()
+    extra_step = (run.train_step(), objective)
     _, run_cls = METHODS[method]
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(run_cls, "train_step", signal_at(run_cls, STOP, signal.SIGTERM))
         with pytest.raises(Interrupted) as stopped:
-            train(method, scene_dirs, root / "resumed")
+            train(method, scene_dirs, root / "resumed", user_terms)
     header = inspect_checkpoint(root / "resumed" / "checkpoints" / "ckpt.eqx")
     stop = {"message": str(stopped.value), "step": header["step"],
             "metrics_before_resume": (root / "resumed" / "metrics.json").exists()}
-    train(method, scene_dirs, root / "resumed", resume=True)
-    return method, root / "full", root / "resumed", stop
+    train(method, scene_dirs, root / "resumed", user_terms, resume=True)
+    return method, root / "full", root / "resumed", stop, extra_step
 
 
 def test_signal_stops_the_run_with_a_checkpoint(runs_of):
-    method, _, _, stop = runs_of
+    method, _, _, stop, _ = runs_of
     assert stop["step"] == STOP, method
     assert f"stopped at step {STOP}" in stop["message"] and "--resume" in stop["message"]
     assert not stop["metrics_before_resume"]
 
 
 def test_resumed_curve_equals_uninterrupted_curve(runs_of):
-    method, full, resumed, _ = runs_of
+    method, full, resumed, _, _ = runs_of
     a, b = read_curve(full / "curve.csv"), read_curve(resumed / "curve.csv")
     assert list(a) == list(b), method
     assert list(a["step"]) == [*range(EVAL_EVERY, STEPS, EVAL_EVERY), STEPS]
@@ -142,9 +155,27 @@ def test_resumed_curve_equals_uninterrupted_curve(runs_of):
 
 
 def test_resumed_metrics_equal_uninterrupted_metrics(runs_of):
-    method, full, resumed, _ = runs_of
+    method, full, resumed, _, _ = runs_of
     a = json.loads((full / "metrics.json").read_text())
     b = json.loads((resumed / "metrics.json").read_text())
     assert a["steps"] == b["steps"] == STEPS
     assert math.isfinite(a["psnr"])
     assert without_timings(a) == without_timings(b), method
+
+
+def test_user_terms_reach_the_curve_and_sum_into_the_loss(runs_of, user_terms):
+    method, full, _, _, (logs, objective) = runs_of
+    user_terms.check_curve(full / "curve.csv")
+    assert set(user_terms.terms()) <= set(objective), method
+    user_terms.check_logs(logs, objective)
+    config = json.loads((full / "config.json").read_text())
+    assert set(config["request"]["python_terms"]) == set(user_terms.terms())
+    assert config["request"]["rays"] is None  # made by a function of the ray table
+
+
+def test_resuming_without_the_users_terms_is_refused(runs_of, scene_dirs):
+    method, _, resumed, _, _ = runs_of
+    scene, views, overrides = tiny_setup(method)
+    with pytest.raises(ValueError, match="loss terms given in Python.*pass them again"):
+        runs.train(method, str(scene_dirs[scene]), resumed, views=views, steps=STEPS, preset="fast",
+                   overrides=overrides, progress=False, resume=True)
