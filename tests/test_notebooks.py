@@ -96,7 +96,11 @@ def test_custom_loss(tmp_path, scene_cache, monkeypatch):
     for name, value in results["psnr"].items():
         assert math.isfinite(value) and value > floor, (name, value, floor)
     entropy = results["final_entropy"]
-    assert 0 < entropy["TensoRF + entropy"] < entropy["TensoRF"]  # the weighted term lowers what it measures
+    assert 0 < entropy["FrugalNeRF + entropy"] < entropy["FrugalNeRF"]  # the weighted term lowers what it measures
+    focal = results["focal"]
+    assert set(focal) == {"true", "optimistix", "jaxopt"}
+    for solver in ("optimistix", "jaxopt"):  # both start 5 % off the truth the target was rendered at
+        assert abs(focal[solver] / focal["true"] - 1) < 2e-3, (solver, focal)
 
 
 def test_transients(tmp_path, scene_cache, monkeypatch):

@@ -3,12 +3,15 @@ and resuming, for every method: tests/train/test_resume_equality.py)."""
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
 from frugal_jax import runs
 from frugal_jax.data import make_scene, write_scene
 from frugal_jax.io import read_curve, read_exr, read_png
+from frugal_jax.losses import Photometric
+from frugal_jax.train.calibrate import focal_loss, minimise
 
 STEPS = 120
 SETTINGS = dict(steps=STEPS, preset="fast", overrides={"batch_rays": 1024, "eval_chunk": 1024}, progress=False,
@@ -66,3 +69,22 @@ def test_eval_recomputes_the_same_metrics(full_run):
     again = runs.evaluate(out)
     assert again["psnr"] == pytest.approx(metrics["psnr"], abs=1e-6)
     assert again["train_seconds"] == metrics["train_seconds"]
+
+
+@pytest.fixture(scope="module")
+def focal(full_run):
+    """The trained run's photometric loss on training view 3, against its own render of that view, as a
+    jitted function of the camera's focal length (a log scale of fx, fy): its minimum is at 0."""
+    run, _ = runs.open_run(full_run[0])
+    view = int(run.scene.train_ids[3])
+    target = run.render_view(view)["rgb"]
+    return jax.jit(focal_loss(run, view, target, terms={"rgb": Photometric()}))
+
+
+@pytest.mark.parametrize("solver", ["optimistix", "jaxopt"])
+def test_solvers_recover_a_cameras_focal_length_from_the_runs_loss(focal, solver):
+    """The field held fixed, the loss is minimised from a focal length 6 % too long: both solvers land
+    within 0.1 % of the truth."""
+    x, info = minimise(focal, np.log(1.06), solver)
+    assert abs(float(np.exp(x)) - 1.0) < 1e-3, (solver, float(np.exp(x)), info)
+    assert info["value"] < 1e-3 * float(focal(np.float32(np.log(1.06))))
