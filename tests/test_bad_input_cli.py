@@ -300,7 +300,8 @@ def test_unknown_set_key_for_each_method(method, tmp_path, capsys):
     out = tmp_path / "run"
     config_cls = METHODS[method][0]
     _refused(capsys, ["train", method, "--data", "object", "--out", out, "--set", "no_such_key=1"],
-             f"{config_cls.__name__} has no setting 'no_such_key'; settings: ")
+             f"{config_cls.__name__} has no setting 'no_such_key' (an added loss term's is <term>.<field>); "
+             "settings: ")
     assert not out.exists()
 
 
