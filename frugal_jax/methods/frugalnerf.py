@@ -127,8 +127,7 @@ class FrugalNeRFConfig(TensoRFConfig):
 
         One departure: on NDC (LLFF) scenes L_geo compares the NDC ray parameter, as the code does,
         but with weight 10 instead of the code's 0.01, at which it had no measurable effect here
-        (the best weight probed on two layouts of the built-in forward scene; README, few-shot
-        benchmark).
+        (the best weight probed on two layouts of the built-in forward scene; docs/fewshot.md).
         """
         base = cls()
         if scene.ndc:  # LLFF 2-view
@@ -153,7 +152,7 @@ class FrugalNeRFConfig(TensoRFConfig):
         The paper's factors (1, 4, 16) are for the code's 640^3 grid, whose coarsest scale is 40^3. The
         fast grid is sized to the images (80^3 at 64 x 48), so there factor 16 keeps 5 points per axis
         and 4 of 64 samples per ray: that scale's depth takes one of 4 values, and as a pseudo depth it
-        drags the other scales to them (README, few-shot benchmark: 1, 2, 4 was chosen on another
+        drags the other scales to them (docs/fewshot.md: 1, 2, 4 was chosen on another
         layout of the forward scene).
         """
         return {**fast_preset(scene, steps), "novel_rays": 512, "scale_factors": FAST_SCALE_FACTORS}
