@@ -208,6 +208,27 @@ def _curve_header(terms: Sequence[str]) -> list[str]:
     return ["step", "seconds", *extra, "test_psnr"]
 
 
+def _curve_rows(path: Path) -> list[list[str]]:
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return list(csv.reader(f))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise RunDirError(f"{path}: cannot be read as a CSV curve ({e}); refusing to resume over it") from e
+
+
+def curve_columns(path: str | os.PathLike) -> list[str] | None:
+    """The term columns (between ``seconds`` and ``test_psnr``) of an existing ``curve.csv``, or None when
+    there is none yet; a file that is no CSV curve is refused with :class:`RunDirError`."""
+    path = Path(path)
+    if not (path.is_file() and path.stat().st_size > 0):
+        return None
+    rows = _curve_rows(path)
+    header = rows[0] if rows else []
+    if header[:2] != ["step", "seconds"] or header[-1:] != ["test_psnr"]:
+        raise RunDirError(f"{path}: header {header} differs from the expected ['step', 'seconds', ..., 'test_psnr']")
+    return header[2:-1]
+
+
 def _format_cell(value: Any) -> str:
     if value is None:
         return ""
@@ -257,11 +278,7 @@ class CurveWriter:
         self._csv = csv.writer(self._file, lineterminator="\n")
 
     def _truncate(self, resume_step: int) -> None:
-        try:
-            with open(self.path, newline="", encoding="utf-8") as f:
-                rows = list(csv.reader(f))
-        except (UnicodeDecodeError, csv.Error) as e:
-            raise RunDirError(f"{self.path}: cannot be read as a CSV curve ({e}); refusing to resume over it") from e
+        rows = _curve_rows(self.path)
         if not rows or rows[0] != self.header:
             raise RunDirError(
                 f"{self.path}: header {rows[0] if rows else []} differs from the expected {self.header}"

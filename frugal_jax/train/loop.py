@@ -20,7 +20,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from ..io import CHECKPOINT_NAME, inspect_latest, load_latest, previous_path, save_checkpoint
-from ..io.rundir import RunDir
+from ..io.rundir import RunDir, RunDirError, curve_columns
 from .compiles import CompileLog
 from .evaluate import evaluate_views
 from .state import STEP_NAME
@@ -63,6 +63,21 @@ def curve_terms(run, logs: dict) -> list[str]:
     columns = ["loss", *run.objective.keys(), *STAT_COLUMNS, *getattr(run, "curve_extras", ())]
     prefixes = tuple(f"{name}_" for name in run.objective)
     return columns + [k for k in logs if k.startswith(prefixes) and k not in columns]
+
+
+def resumed_curve_terms(run, path) -> list[str] | None:
+    """The curve columns of a run being resumed, read from its ``curve.csv`` and checked against the
+    run's own (:func:`curve_terms` without the first step's term logs, then only term logs), so that a
+    curve of another run is refused before any step; None when there is no curve yet."""
+    columns = curve_columns(path)
+    if columns is None:
+        return None
+    fixed = curve_terms(run, {})
+    prefixes = tuple(f"{name}_" for name in run.objective)
+    if columns[:len(fixed)] != fixed or not all(c.startswith(prefixes) for c in columns[len(fixed):]):
+        raise RunDirError(f"{path}: header {['step', 'seconds', *columns, 'test_psnr']} differs from the expected "
+                          f"{['step', 'seconds', *fixed, 'test_psnr']} (then the terms' own logs)")
+    return columns
 
 
 #: what the training has cost so far, carried in each checkpoint so that a resumed run adds to it
@@ -139,7 +154,10 @@ def fit(run, rundir: RunDir, steps: int, *, log_every: int = 50, eval_every: int
                 "train_programs": before["train_programs"] + compiles.programs(STEP_NAME),
                 "compiled_programs": before["compiled_programs"] + compiles.programs()}
     with contextlib.ExitStack() as files, _StopFlag() as flag:
-        curve = None  # opened after the first step, whose logs name the terms' columns
+        # a fresh curve is opened after the first step, whose logs name the terms' columns; a resumed
+        # one is checked and reopened before any step
+        columns = resumed_curve_terms(run, rundir.path / "curve.csv") if rundir.resumed else None
+        curve = None if columns is None else files.enter_context(rundir.curve(columns, resume_step=start))
         while run.step < steps:
             t0 = time.perf_counter()
             with compiles:
