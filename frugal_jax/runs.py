@@ -99,8 +99,7 @@ def add_user_parts(run, terms: dict, settings: dict, rays=None) -> None:
     if own:
         raise ValueError(f"{own}: the {run.name} objective's own terms are weighted by its config (and its "
                          "schedule); --set <term>.<field> sets a term added with --loss")
-    specs = {n: t for n, t in terms.items() if isinstance(t, str)}
-    objects = {n: t for n, t in terms.items() if not isinstance(t, str)}
+    specs, objects = _split_terms(terms)
     add_terms(run, build_terms(specs, settings, objects))
     if rays is not None:
         add_rays(run, rays)
@@ -160,15 +159,20 @@ def _user_request(terms: dict, rays) -> dict:
     """What config.json records of the user's terms and arrays: the specs, the classes of the objects
     given in Python, and the arrays' names (None for arrays made by a function of the ray table)."""
     out = {}
-    specs = {n: t for n, t in terms.items() if isinstance(t, str)}
-    objects = {n: term_spec(t) for n, t in terms.items() if not isinstance(t, str)}
+    specs, objects = _split_terms(terms)
     if specs:
         out["terms"] = specs
     if objects:
-        out["python_terms"] = objects
+        out["python_terms"] = {n: term_spec(t) for n, t in objects.items()}
     if rays is not None:
         out["rays"] = None if callable(rays) else sorted(rays)
     return out
+
+
+def _split_terms(terms: dict) -> tuple[dict, dict]:
+    """(terms named by ``module:Class`` specs, terms given as objects)."""
+    specs = {n: t for n, t in terms.items() if isinstance(t, str)}
+    return specs, {n: t for n, t in terms.items() if n not in specs}
 
 
 def _resumed_request(out, saved: dict, terms: dict, rays) -> dict:

@@ -61,8 +61,12 @@ def curve_terms(run, logs: dict) -> list[str]:
     term returned (``"<term>_<key>"``, e.g. FrugalNeRF's pseudo-depth acceptance rate ``geo_accept``)
     in the first step's ``logs``."""
     columns = ["loss", *run.objective.keys(), *STAT_COLUMNS, *getattr(run, "curve_extras", ())]
-    prefixes = tuple(f"{name}_" for name in run.objective)
-    return columns + [k for k in logs if k.startswith(prefixes) and k not in columns]
+    return columns + [k for k in logs if _is_term_log(run, k) and k not in columns]
+
+
+def _is_term_log(run, column: str) -> bool:
+    """Whether ``column`` is named like a log of one of ``run``'s terms (``"<term>_<key>"``)."""
+    return column.startswith(tuple(f"{name}_" for name in run.objective))
 
 
 def resumed_curve_terms(run, path) -> list[str] | None:
@@ -73,8 +77,7 @@ def resumed_curve_terms(run, path) -> list[str] | None:
     if columns is None:
         return None
     fixed = curve_terms(run, {})
-    prefixes = tuple(f"{name}_" for name in run.objective)
-    if columns[:len(fixed)] != fixed or not all(c.startswith(prefixes) for c in columns[len(fixed):]):
+    if columns[:len(fixed)] != fixed or not all(_is_term_log(run, c) for c in columns[len(fixed):]):
         raise RunDirError(f"{path}: header {['step', 'seconds', *columns, 'test_psnr']} differs from the expected "
                           f"{['step', 'seconds', *fixed, 'test_psnr']} (then the terms' own logs)")
     return columns
