@@ -212,6 +212,8 @@ def test_trained_run_layout(trained, scene_dir):
     (("--set", "other.weight=1"), "settings for loss terms ['other']"),
     (("--set", "rgb.weight=2"), "own terms are weighted by its config"),
     (("--loss", f"rgb={USER_TERMS}:OpacityPrior"), "already has terms named ['rgb']"),
+    (("--loss", f"{USER_TERMS}:OldStyleTerm", "--set", "old_style_term.weight=1"),
+     "__call__ must take (out, batch, params, key)"),
 ])
 def test_bad_loss_terms_are_one_line_and_make_no_run(flags, problem, scene_dir, tmp_path, capsys):
     out = tmp_path / "run"

@@ -68,6 +68,15 @@ class RandomProbe(eqx.Module):
         return jnp.mean(out["opacity"][idx]), {"draw": jax.random.uniform(k_draw)}
 
 
+class OldStyleTerm(eqx.Module):
+    """A term written for the old three-argument protocol (no key): refused when it is added."""
+
+    weight: jax.Array = eqx.field(converter=as_weight)
+
+    def __call__(self, out, batch, params):
+        return jnp.mean(out["opacity"])
+
+
 def terms() -> dict:
     return {"opacity_prior": OpacityPrior(), "colour": RayWeightedColour(), "probe": RandomProbe()}
 

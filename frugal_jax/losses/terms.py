@@ -46,17 +46,22 @@ def term_key(key, name: str):
     return jax.random.fold_in(key, zlib.crc32(name.encode("utf-8")) & 0x7FFFFFFF)
 
 
-def _check_protocol(name: str, term) -> None:
+class LossTermError(TypeError, ValueError):
+    """A loss term that does not follow the protocol (a ValueError too, so the command line reports it
+    in one line like any other bad input)."""
+
+
+def check_term(name: str, term) -> None:
     """A clear error for a term that cannot be called as ``term(out, batch, params, key)``."""
     try:
         inspect.signature(term).bind(None, None, None, None)
     except TypeError:
-        raise TypeError(f"loss term {name!r} ({type(term).__name__}): __call__ must take (out, batch, params, "
-                        "key) (see frugal_jax.losses.terms)") from None
+        raise LossTermError(f"loss term {name!r} ({type(term).__name__}): __call__ must take (out, batch, params, "
+                            "key) (see frugal_jax.losses.terms)") from None
     except ValueError:  # no signature to inspect (a builtin): let the call decide
         pass
     if not hasattr(term, "weight"):
-        raise TypeError(f"loss term {name!r} ({type(term).__name__}) has no weight")
+        raise LossTermError(f"loss term {name!r} ({type(term).__name__}) has no weight")
 
 
 def evaluate(terms: dict, out, batch, params, key=None):
@@ -71,7 +76,7 @@ def evaluate(terms: dict, out, batch, params, key=None):
     """
     values, extra = {}, {}
     for name, term in terms.items():
-        _check_protocol(name, term)
+        check_term(name, term)
         v = term(out, batch, params, None if key is None else term_key(key, name))
         if isinstance(v, tuple):
             v, logs = v

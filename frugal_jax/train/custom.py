@@ -14,6 +14,7 @@ from typing import Callable, Mapping
 import jax.numpy as jnp
 import numpy as np
 
+from ..losses.terms import check_term
 from .sharding import on_mesh
 
 
@@ -26,8 +27,7 @@ def add_terms(run, terms: Mapping) -> None:
     for name, term in terms.items():
         if not isinstance(name, str) or not name.isidentifier():
             raise ValueError(f"loss term name {name!r} must be an identifier (it names a curve.csv column)")
-        if not hasattr(term, "weight"):
-            raise TypeError(f"loss term {name!r} ({type(term).__name__}) has no weight")
+        check_term(name, term)  # refused here, before a run directory is made, not in the first step
     run.objective = {**run.objective, **terms}
 
 
@@ -38,13 +38,12 @@ def add_rays(run, arrays: Mapping | Callable) -> None:
         arrays: a dict name -> array with one row per training ray (leading length ``len(run.rays
             ["origins"])``), or a function of the ray table (a dict of NumPy arrays) returning one.
     """
-    table = {k: np.asarray(v) for k, v in run.rays.items()}
     if callable(arrays):
-        arrays = arrays(table)
-    n = table["origins"].shape[0]
-    clash = sorted(set(arrays) & set(table))
+        arrays = arrays({k: np.asarray(v) for k, v in run.rays.items()})
+    n = run.rays["origins"].shape[0]
+    clash = sorted(set(arrays) & set(run.rays))
     if clash:
-        raise ValueError(f"the ray table already has arrays named {clash}; its arrays: {sorted(table)}")
+        raise ValueError(f"the ray table already has arrays named {clash}; its arrays: {sorted(run.rays)}")
     added = {}
     for name, value in arrays.items():
         value = np.asarray(value)
