@@ -31,8 +31,8 @@ demo: $(STAMP)
 # persistent compilation cache (XLA aborts reading an entry another process is writing), logs to
 # .test-logs/, and the logs are printed when both are done.
 LANE_A = "tests/data tests/io tests/test_lanes.py tests/test_cameras.py tests/test_wavelets.py tests/test_stability.py tests/test_bad_input_cli.py tests/test_imports.py" \
-         "tests/methods tests/test_cli.py tests/test_sweep.py" "tests/test_notebooks.py tests/train/test_signal.py" "tests/mesh"
-LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train/test_loop_reports.py tests/train/test_compiles.py tests/train/test_calibrate.py" "tests/train/test_resume_equality.py" \
+         "tests/methods tests/test_cli.py" "tests/test_notebooks.py tests/train/test_signal.py" "tests/mesh"
+LANE_B = "tests/fields tests/losses tests/render tests/metrics tests/train/test_loop_reports.py tests/train/test_compiles.py tests/train/test_calibrate.py tests/test_sweep.py" "tests/train/test_resume_equality.py" \
          "tests/train/test_sharding.py tests/train/test_sharding_methods.py tests/train/test_tensorf_training.py"
 
 test: $(STAMP)
