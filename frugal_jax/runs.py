@@ -35,7 +35,8 @@ def model_size(params) -> tuple[int, int]:
 
 
 def render_flops_per_pixel(run) -> float:
-    """XLA's FLOP count of one jitted render chunk (with the run's budgets) divided by its rays.
+    """XLA's FLOP count of one jitted render chunk (with the budgets the run renders views with) divided
+    by its rays.
 
     A run with ``flops_per_pixel()`` counts itself. A run with ``render_field()`` (WavePlanes: its
     decoded planes, computed once per image) is counted on that field; dynamic runs render at the
@@ -48,7 +49,7 @@ def render_flops_per_pixel(run) -> float:
     d = np.asarray(run.rays["directions"][:n])
     t = np.asarray(run.rays["times"][:n]) if "times" in run.rays else None
     field = run_field(run)
-    settings = run.settings
+    settings = run.view_settings() if hasattr(run, "view_settings") else run.settings
     fn = lambda f, g, o, d, t: render_rays(f, g, o, d, jax.random.PRNGKey(0), settings, randomize=False,
                                            times=t)["rgb"]
     return cost_of(fn, field, run.grid, o, d, t)["flops"] / n

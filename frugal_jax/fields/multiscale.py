@@ -20,8 +20,8 @@ Two downsampling strategies:
 
 ``"bilinear"``
     Corner-aligned bilinear (planes) / linear (lines) resampling of the fine arrays to
-    ``ceil(n / f)`` points per axis with :func:`frugal_jax.fields.grid.resize_plane`
-    and :func:`~frugal_jax.fields.grid.resize_line`: coarse point ``k`` of ``n_c`` sits
+    ``ceil(n / f)`` points per axis with :func:`frugal_jax.fields.grid.resample_plane`
+    and :func:`~frugal_jax.fields.grid.resample_line`: coarse point ``k`` of ``n_c`` sits
     at fine index ``k (n - 1) / (n_c - 1)`` and takes the bilinear interpolation of its
     (up to four) fine neighbours, like ``torch.nn.functional.interpolate(...,
     mode="bilinear", align_corners=True)``. This is point resampling, not an area
@@ -29,7 +29,10 @@ Two downsampling strategies:
     and the coarse voxel is ``(n - 1) / (n_c - 1) ~ f`` fine voxels wide.
 
 Both modes need at least two coarse points per axis, i.e. ``n - 1 >= f`` on every
-axis; :func:`scale_view` raises ``ValueError`` otherwise.
+axis; :func:`scale_view` raises ``ValueError`` otherwise (when the resolution is known, i.e.
+outside a traced function). A padded field (see :mod:`frugal_jax.fields.tensorf`) gives a
+padded view: the counts above apply to the points in use, which may change inside a compiled
+step without new shapes.
 """
 
 from __future__ import annotations
@@ -37,10 +40,11 @@ from __future__ import annotations
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .grid import resize_line, resize_plane
+from .grid import resample_line, resample_plane
 from .tensorf import LINE_AXES, PLANE_AXES, TensoRFVM
 
 MODES = ("nearest", "bilinear")
@@ -79,12 +83,14 @@ def scale_view(field: TensoRFVM, factor: int, mode: str = "nearest") -> TensoRFV
     f = _check_factor(factor)
     if f == 1:
         return field
-    reso = np.asarray(field.resolution, dtype=np.int64)
-    too_small = [ax for ax in range(3) if reso[ax] - 1 < f]
-    if too_small:
-        raise ValueError(
-            f"scale factor {f} leaves fewer than 2 grid points on axis {too_small[0]} "
-            f"(resolution {reso.tolist()}; each axis needs at least factor + 1 = {f + 1} points)")
+    if not isinstance(field.reso, jax.core.Tracer):
+        reso = np.asarray(field.resolution, dtype=np.int64)
+        too_small = [ax for ax in range(3) if reso[ax] - 1 < f]
+        if too_small:
+            raise ValueError(
+                f"scale factor {f} leaves fewer than 2 grid points on axis {too_small[0]} "
+                f"(resolution {reso.tolist()}; each axis needs at least factor + 1 = {f + 1} points)")
+    reso = field.reso
 
     if mode == "nearest":
         def planes(ps):
@@ -93,24 +99,27 @@ def scale_view(field: TensoRFVM, factor: int, mode: str = "nearest") -> TensoRFV
         def lines(ls):
             return tuple(l[::f] for l in ls)
 
-        last_kept = ((reso - 1) // f) * f
-        ratio = jnp.asarray(last_kept / (reso - 1), dtype=field.aabb.dtype)
+        kept = (reso - 1) // f  # coarse intervals per axis; the last kept fine point is kept * f
+        coarse = kept + 1
+        ratio = (kept * f).astype(field.aabb.dtype) / (reso - 1).astype(field.aabb.dtype)
         lo, hi = field.aabb[0], field.aabb[1]
         aabb = jnp.stack([lo, lo + (hi - lo) * ratio])
     else:
-        coarse = [math.ceil(int(n) / f) for n in reso]
+        coarse = (reso + f - 1) // f
+        cap = [math.ceil(int(n) / f) for n in field.capacity]
 
         def planes(ps):
-            return tuple(resize_plane(p, coarse[a], coarse[b]) for p, (a, b) in zip(ps, PLANE_AXES))
+            return tuple(resample_plane(p, reso[jnp.array(ab)], coarse[jnp.array(ab)], shape=(cap[ab[0]], cap[ab[1]]))
+                         for p, ab in zip(ps, PLANE_AXES))
 
         def lines(ls):
-            return tuple(resize_line(l, coarse[c]) for l, c in zip(ls, LINE_AXES))
+            return tuple(resample_line(l, reso[c], coarse[c], length=cap[c]) for l, c in zip(ls, LINE_AXES))
 
         aabb = field.aabb
 
     dp, dl, ap, al = _vm_leaves(field)
-    return eqx.tree_at(lambda g: (g.density_planes, g.density_lines, g.app_planes, g.app_lines, g.aabb), field,
-                       (planes(dp), lines(dl), planes(ap), lines(al), aabb))
+    return eqx.tree_at(lambda g: (g.density_planes, g.density_lines, g.app_planes, g.app_lines, g.aabb, g.reso),
+                       field, (planes(dp), lines(dl), planes(ap), lines(al), aabb, coarse.astype(jnp.int32)))
 
 
 def scale_step(step: float, factor: int) -> float:

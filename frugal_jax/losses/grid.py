@@ -24,7 +24,7 @@ class DensityTV(eqx.Module):
     weight: jax.Array = eqx.field(converter=as_weight)
 
     def __call__(self, out, batch, params, key=None):
-        return plane_tv(params.density_planes)
+        return plane_tv(params.density_planes, params.plane_masks(params.density_planes))
 
 
 class AppearanceTV(eqx.Module):
@@ -33,7 +33,7 @@ class AppearanceTV(eqx.Module):
     weight: jax.Array = eqx.field(converter=as_weight)
 
     def __call__(self, out, batch, params, key=None):
-        return plane_tv(params.app_planes)
+        return plane_tv(params.app_planes, params.plane_masks(params.app_planes))
 
 
 class GridTV(eqx.Module):

@@ -180,7 +180,8 @@ class StepPlan:
 
 
 def coarse_settings(settings: RenderSettings, factor: int) -> RenderSettings:
-    """A scale's sampling: ``factor`` times the step, ``factor`` times fewer samples, no budgets."""
+    """A scale's sampling: ``factor`` times the step, ``factor`` times fewer samples, no budgets. (A step
+    taken from the field's voxel, ``step_ratio``, follows the coarse view's voxel by itself.)"""
     n = max(2, math.ceil(settings.n_samples / factor))
     step = scale_step(settings.step, factor) if settings.sampling == "box" else settings.step
     return dataclasses.replace(settings, n_samples=n, step=step, density_budget=math.inf, color_budget=math.inf)

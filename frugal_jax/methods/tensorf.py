@@ -4,6 +4,16 @@ The config's defaults are the TensoRF code's Blender settings (``configs/lego.tx
 :meth:`TensoRFConfig.for_scene` picks its LLFF settings for NDC scenes and rescales
 the event schedule to the requested number of steps. :class:`TensoRFRun` owns the
 mutable parts of a run (grid growth, alpha mask, budgets) around a pure jitted step.
+
+The step is compiled once per run where it can be, and twice where a second program pays for
+itself: the grid is allocated at its final size and grows in place
+(:mod:`frugal_jax.fields.tensorf`), the alpha mask is a padded grid of fixed shape (all of the box
+until the first update), box sampling takes its step from the field's voxel (traced), and the
+learning-rate decay restarts through the optimiser state. Two events change the program, each
+at most once: on a bounded scene the first alpha mask shrinks the box, which reallocates the
+grid for the new box; and sample budgets (static shapes) are adopted only when they skip at
+least ``min_skip`` of the colour evaluations. Budgets then sit on a ladder and only rise
+(:func:`frugal_jax.render.images.on_ladder`). Rendering a view sizes its own budgets.
 """
 
 from __future__ import annotations
@@ -23,8 +33,8 @@ from ..fields.tensorf import TensoRFVM, resolution_from_voxels
 from ..losses import Photometric, evaluate, reweight
 from ..losses.grid import vm_regularisers
 from ..metrics import mse_to_psnr
-from ..render.images import as_images, finite_or_none, grown_budgets, measure_budgets, render_image_rays
-from ..render.occupancy import OccupancyGrid, dense_points, density_at, dilate, occupied_bounds
+from ..render.images import as_images, finite_or_none, grown_budgets, measure_budgets, on_ladder, render_image_rays
+from ..render.occupancy import OccupancyGrid, density_at, dilate, occupied_bounds, padded_points
 from ..render.volume import RenderSettings, render_counts, render_rays
 from ..train.presets import fast_preset, with_preset
 from ..train.rays import camera_rays, ray_table, view_rays
@@ -66,6 +76,7 @@ class TensoRFConfig:
     tv_density: float = 0.0
     tv_app: float = 0.0
     alpha_mask_threshold: float = 1e-4
+    min_skip: float = 0.5
     weight_threshold: float = 1e-4
     budget_margin: float = 1.3
     eval_chunk: int = 4096
@@ -109,14 +120,22 @@ class TensoRFConfig:
         return base
 
 
-def build_field(cfg: TensoRFConfig, aabb, key, reso=None) -> TensoRFVM:
-    """The VM field over ``aabb`` on ``reso`` (3,) grid points (default: ``cfg.n_voxel_init`` voxels)."""
+def build_field(cfg: TensoRFConfig, aabb, key, reso=None, capacity=None) -> TensoRFVM:
+    """The VM field over ``aabb`` on ``reso`` (3,) grid points (default: ``cfg.n_voxel_init`` voxels), its
+    arrays sized for ``capacity`` (3,) points (default: ``cfg.n_voxel_final`` voxels, the grid it grows to)."""
     reso = resolution_from_voxels(cfg.n_voxel_init, aabb) if reso is None else np.asarray(reso)
-    return TensoRFVM(aabb, reso, key=key,
+    capacity = final_resolution(cfg, aabb) if capacity is None else np.asarray(capacity)
+    return TensoRFVM(aabb, reso, key=key, capacity=np.maximum(capacity, reso),
                      density_components=cfg.density_components, app_components=cfg.app_components,
                      app_dim=cfg.app_dim, view_pe=cfg.view_pe, feat_pe=cfg.feat_pe, mlp_width=cfg.mlp_width,
                      density_shift=cfg.density_shift, distance_scale=cfg.distance_scale,
                      density_activation=cfg.density_activation)
+
+
+def final_resolution(cfg: TensoRFConfig, aabb) -> np.ndarray:
+    """(3,) grid points of the final grid over ``aabb`` (``cfg.n_voxel_final`` voxels, at least the initial)."""
+    return np.maximum(resolution_from_voxels(cfg.n_voxel_final, np.asarray(aabb)),
+                      resolution_from_voxels(cfg.n_voxel_init, np.asarray(aabb)))
 
 
 def build_objective(cfg: TensoRFConfig, l1_weight: float) -> dict:
@@ -125,41 +144,49 @@ def build_objective(cfg: TensoRFConfig, l1_weight: float) -> dict:
 
 
 def param_labels(field: TensoRFVM):
-    """Optimiser group per leaf: 'grid' (planes, lines), 'net' (basis, MLP), 'frozen' (aabb)."""
-    labels = jax.tree_util.tree_map(lambda _: "net", eqx.filter(field, eqx.is_array))
+    """Optimiser group per trained leaf: 'grid' (planes, lines), 'net' (basis, MLP), 'frozen' (aabb)."""
+    labels = jax.tree_util.tree_map(lambda _: "net", eqx.filter(field, eqx.is_inexact_array))
     grids = lambda f: (f.density_planes, f.density_lines, f.app_planes, f.app_lines)
     labels = eqx.tree_at(grids, labels, replace_fn=lambda sub: jax.tree_util.tree_map(lambda _: "grid", sub))
     return eqx.tree_at(lambda f: f.aabb, labels, "frozen")
 
 
-def build_optimizer(cfg: TensoRFConfig, field: TensoRFVM, decay_steps: int,
-                    start_step: int = 0) -> optax.GradientTransformation:
+def build_optimizer(cfg: TensoRFConfig, field: TensoRFVM, decay_steps: int) -> optax.GradientTransformation:
     """Adam(0.9, 0.99) with TensoRF's two learning rates, decayed by lr_decay_ratio over decay_steps.
 
-    The decay counts from the optimiser's creation (TensoRF's ``lr_upsample_reset``);
-    ``start_step`` > 0 continues it from that step instead.
+    The decay follows the count of the optimiser state's learning-rate schedule: a fresh state
+    starts it again (TensoRF's ``lr_upsample_reset``), :func:`decay_from` sets it to go on from a step.
+    Each group is updated as one flat vector (the same numbers; XLA compiles one update, not one per leaf).
     """
     def adam(lr):
-        schedule = exponential_decay(lr, decay_steps, cfg.lr_decay_ratio)
-        return optax.adam(lambda count: schedule(count + start_step), b1=0.9, b2=0.99)
+        return optax.flatten(optax.adam(exponential_decay(lr, decay_steps, cfg.lr_decay_ratio), b1=0.9, b2=0.99))
     return optax.multi_transform({"grid": adam(cfg.lr_grid), "net": adam(cfg.lr_net), "frozen": optax.set_to_zero()},
                                  param_labels(field))
 
 
-def render_settings(cfg: TensoRFConfig, field: TensoRFVM, scene: Scene, density_budget: float,
+def decay_from(opt_state, step: int):
+    """``opt_state`` with its learning-rate schedules counting from ``step`` (Adam's own moments and bias
+    correction untouched)."""
+    is_schedule = lambda x: isinstance(x, optax.ScaleByScheduleState)
+    return jax.tree_util.tree_map(
+        lambda x: x._replace(count=jnp.asarray(step, x.count.dtype)) if is_schedule(x) else x, opt_state,
+        is_leaf=is_schedule)
+
+
+def render_settings(cfg: TensoRFConfig, aabb, reso, scene: Scene, density_budget: float,
                     color_budget: float) -> RenderSettings:
-    """Sampling for the field's current grid: step = step_ratio x mean voxel size (box) or NDC bins."""
+    """Sampling for a grid of ``reso`` (3,) points over ``aabb``: NDC bins, or (box) a step of step_ratio x
+    the field's mean voxel, taken from the field as it renders, with enough samples for ``reso``."""
     background = None if scene.background is None else tuple(float(c) for c in scene.background)
     if scene.ndc:
         return RenderSettings(n_samples=cfg.ndc_samples, near=0.0, far=1.0, sampling="stratified",
                               density_budget=density_budget, color_budget=color_budget,
                               weight_threshold=cfg.weight_threshold, background=background)
-    aabb = np.asarray(field.aabb, dtype=np.float64)
-    units = (aabb[1] - aabb[0]) / (field.resolution - 1)
-    step = float(np.mean(units) * cfg.step_ratio)
+    aabb = np.asarray(aabb, dtype=np.float64)
+    step = float(np.mean((aabb[1] - aabb[0]) / (np.asarray(reso) - 1)) * cfg.step_ratio)
     n = min(cfg.max_samples, int(np.linalg.norm(aabb[1] - aabb[0]) / step) + 1)
     return RenderSettings(n_samples=n, near=float(scene.near), far=float(scene.far), sampling="box", step=step,
-                          density_budget=density_budget, color_budget=color_budget,
+                          step_ratio=cfg.step_ratio, density_budget=density_budget, color_budget=color_budget,
                           weight_threshold=cfg.weight_threshold, background=background)
 
 
@@ -175,13 +202,24 @@ def batch_loss(params, key, grid, rays, objective, settings: RenderSettings, bat
 
 
 def alpha_grid(field: TensoRFVM, step: float, threshold: float, chunk: int = 262144) -> OccupancyGrid:
-    """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded."""
-    reso = field.resolution
-    pts = dense_points(field.aabb, reso).reshape(-1, 3)
+    """TensoRF's alpha mask: alpha = 1 - exp(-sigma step) on the grid points, dilated by 1, thresholded.
+
+    The mask has the field's capacity shape and marks its points in use (a padded grid): a later
+    mask at a finer resolution has the same shapes.
+    """
+    capacity = field.capacity
+    pts, in_use = padded_points(field.aabb, field.reso, capacity)
+    pts = pts.reshape(-1, 3)
     sigma = jnp.concatenate([density_at(field, pts[i:i + chunk]) for i in range(0, pts.shape[0], chunk)])
     alpha = 1.0 - jnp.exp(-sigma * step)
-    mask = dilate(alpha.reshape(tuple(int(r) for r in reso)) >= threshold)
-    return OccupancyGrid(mask=mask, aabb=field.aabb)
+    mask = (alpha.reshape(tuple(int(c) for c in capacity)) >= threshold) & in_use
+    return OccupancyGrid(mask=dilate(mask) & in_use, aabb=field.aabb, shape=field.reso, outside=jnp.asarray(False))
+
+
+def full_grid(field: TensoRFVM) -> OccupancyGrid:
+    """The padded occupancy grid that skips nothing, in the box or out of it (before the first alpha mask)."""
+    _, in_use = padded_points(field.aabb, field.reso, field.capacity)
+    return OccupancyGrid(mask=in_use, aabb=field.aabb, shape=field.reso, outside=jnp.asarray(True))
 
 
 class TensoRFRun:
@@ -190,9 +228,12 @@ class TensoRFRun:
     Attributes:
         cfg, scene: the run's config and data.
         mesh: the device mesh the rays of a step are sharded over (None: one device).
-        state: the TrainState (params = the field).
-        grid: the current OccupancyGrid (None before the first alpha-mask update).
-        density_budget, color_budget: mean evaluations per ray the renderer may use.
+        state: the TrainState (params = the field, allocated at its final size).
+        grid: the current OccupancyGrid (all of the box before the first alpha-mask update).
+        masked: whether an alpha mask has been computed.
+        density_budget, color_budget: mean evaluations per training ray the renderer may use (infinite
+            until they would skip ``cfg.min_skip`` of the shading; then on the ladder of
+            :func:`~frugal_jax.render.images.on_ladder`, and they only rise).
     """
 
     name = "tensorf"
@@ -207,12 +248,14 @@ class TensoRFRun:
         key = jax.random.PRNGKey(cfg.seed)
         k_field, k_state = jax.random.split(key)
         field = build_field(cfg, scene.bbox, k_field)
-        self.grid = None
+        self.grid, self.masked = full_grid(field), False
         self.skipped_masks = 0
         self.density_budget = math.inf
         self.color_budget = math.inf
         self.objective = self.initial_objective()  # users may add terms; events only reweight
-        self._install(field, step=0, key=k_state)
+        self.optimizer = build_optimizer(cfg, field, cfg.steps)  # one optimiser and one step for the run
+        self._train_step = make_train_step(self.loss_fn, self.optimizer)
+        self._adopt(field, step=0, key=k_state)
 
     def initial_objective(self) -> dict:
         """The loss terms at step 0."""
@@ -232,27 +275,41 @@ class TensoRFRun:
         first = self.cfg.alpha_mask_steps[0] if self.cfg.alpha_mask_steps else math.inf
         return self.cfg.l1_initial if step < first else self.cfg.l1_rest
 
-    def _install(self, field, step: int, key, opt_state=None):
-        """Set the field; rebuild the optimiser, the render settings and the jitted step around it."""
-        cfg = self.cfg
-        if opt_state is None:  # a new optimiser: its decay restarts here unless lr_upsample_reset is off
-            self.decay_offset = 0 if cfg.lr_upsample_reset else step
-        self.optimizer = build_optimizer(cfg, field, cfg.steps, self.decay_offset)
-        if opt_state is None:
-            self.state = init_state(field, self.optimizer, key, step)
-        else:
-            self.state = TrainState(field, opt_state, jnp.asarray(step, jnp.int32), key)
-        self._train_step = make_train_step(self.loss_fn, self.optimizer)
+    def _adopt(self, field, step: int, key):
+        """Set a new field (grown or cropped) with a fresh optimiser state: Adam's moments restart, and the
+        learning-rate decay restarts too unless lr_upsample_reset is off (then it goes on from ``step``)."""
+        self.decay_offset = 0 if self.cfg.lr_upsample_reset else step
+        state = init_state(field, self.optimizer, key, step)
+        self.state = TrainState(field, decay_from(state.opt_state, self.decay_offset), state.step, key)
         self._refresh_settings()
 
     @property
     def sample_step(self) -> float:
-        """Distance between samples along a ray (the NDC bin width for NDC scenes)."""
-        return self.settings.step if self.settings.sampling == "box" else 1.0 / self.settings.n_samples
+        """Distance between samples along a ray now (the NDC bin width for NDC scenes)."""
+        if self.settings.sampling != "box":
+            return 1.0 / self.settings.n_samples
+        return float(self.settings.step_ratio * self.state.params.voxel_size())
+
+    def _sampled_resolution(self) -> np.ndarray:
+        """The finest grid the sample count must serve until the program changes: the final grid once the
+        alpha mask is on, before it the grid the schedule reaches by the first mask."""
+        field = self.state.params
+        if self.masked:
+            return field.capacity
+        first = self.cfg.alpha_mask_steps[0] if self.cfg.alpha_mask_steps else math.inf
+        stages = [k for k, s in enumerate(self.cfg.upsample_steps) if s < first]
+        planned = self._scheduled_resolution(stages[-1]) if stages else field.resolution
+        return np.maximum(planned, field.resolution)
+
+    def _scheduled_resolution(self, stage: int) -> np.ndarray:
+        field = self.state.params
+        reso = resolution_from_voxels(self.voxel_schedule[stage], np.asarray(field.aabb))
+        return np.minimum(reso, field.capacity)
 
     def _refresh_settings(self):
-        self.settings = render_settings(self.cfg, self.state.params, self.scene, self.density_budget,
-                                        self.color_budget)
+        field = self.state.params
+        self.settings = render_settings(self.cfg, field.aabb, self._sampled_resolution(), self.scene,
+                                        self.density_budget, self.color_budget)
 
     def apply_events(self):
         """Run the scheduled upsampling and alpha-mask updates due before the current step."""
@@ -260,15 +317,15 @@ class TensoRFRun:
         if step in cfg.alpha_mask_steps:
             self.update_alpha_mask(shrink=step == cfg.alpha_mask_steps[0])
         if step in cfg.upsample_steps:
-            stage = cfg.upsample_steps.index(step)
             field = self.state.params
-            reso = resolution_from_voxels(self.voxel_schedule[stage], np.asarray(field.aabb))
-            self._install(field.upsample(reso), step, self.state.key)
-            if self.grid is not None:
+            self._adopt(field.upsample(self._scheduled_resolution(cfg.upsample_steps.index(step))), step,
+                        self.state.key)
+            if self.masked:
                 self._set_budgets()
 
     def update_alpha_mask(self, shrink: bool):
-        """Recompute the occupancy grid; on the first update also shrink the box to the occupied region."""
+        """Recompute the occupancy grid; on the first update also shrink the box to the occupied region
+        (the grid is reallocated for the final resolution over the new box)."""
         field = self.state.params
         grid = alpha_grid(field, self.sample_step, self.cfg.alpha_mask_threshold)
         if not bool(jnp.any(grid.mask)):
@@ -276,27 +333,50 @@ class TensoRFRun:
                           f"{self.cfg.alpha_mask_threshold} yet); keeping the previous mask", stacklevel=2)
             self.skipped_masks += 1
             return
-        self.grid = grid
+        self.grid, self.masked = grid, True
         if shrink and not self.scene.ndc:
             new_aabb = np.asarray(occupied_bounds(self.grid))
-            self._install(field.shrink(new_aabb), self.step, self.state.key, opt_state=None)
+            field = field.shrink(new_aabb)
+            self._adopt(field.shrink(field.aabb, capacity=final_resolution(self.cfg, field.aabb)), self.step,
+                        self.state.key)
             self.grid = alpha_grid(self.state.params, self.sample_step, self.cfg.alpha_mask_threshold)
+            shrunk = True  # the program changes anyway: budgets come free
+        else:
+            shrunk = False
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
-        self._set_budgets()
-
-    def _set_budgets(self):
-        """Budgets = margin x the samples a probe batch occupies and shades (see :func:`measure_budgets`)."""
-        self.density_budget, self.color_budget = measure_budgets(self.state.params, self.grid, self.rays,
-                                                                 self.settings, self.cfg.budget_margin)
         self._refresh_settings()
+        self._set_budgets(always=shrunk)
+
+    def _set_budgets(self, always: bool = False):
+        """Budgets = margin x the samples a probe batch occupies and shades (see :func:`measure_budgets`),
+        measured on the final grid's sampling (so that growing the grid does not overflow them), raised to
+        the ladder and never lowered; adopted only once they skip ``cfg.min_skip`` of the colour evaluations
+        (measured here: a second program paid for itself on FrugalNeRF's demo, which shades 1 sample in 5, and
+        not on TensoRF's, which shades 3 in 4)."""
+        field = self.state.params
+        if self.settings.sampling == "box" and np.any(field.resolution < field.capacity):
+            field = field.upsample(field.capacity)  # a probe only: what the final grid will sample
+        density, color = measure_budgets(field, self.grid, self.rays, self.settings, self.cfg.budget_margin)
+        n = self.settings.n_samples
+        unpaid = color > n * (1.0 - self.cfg.min_skip)  # shading (the MLP) is the dear part of a sample
+        if math.isinf(self.density_budget) and unpaid and not always:
+            return  # a second program would cost more than the evaluations it skips
+        self._raise_budgets(density, color)
+
+    def _raise_budgets(self, density: float, color: float):
+        n = self.cfg.batch_rays
+        old = (self.density_budget, self.color_budget)
+        floor = lambda b: 0.0 if math.isinf(b) else b
+        self.density_budget = on_ladder(density, n, floor(self.density_budget))
+        self.color_budget = on_ladder(color, n, floor(self.color_budget))
+        if (self.density_budget, self.color_budget) != old:
+            self._refresh_settings()
 
     def grow_budgets(self, logs):
         """Raise a budget that overflowed this step (the dropped samples are counted in the logs)."""
-        old = (self.density_budget, self.color_budget)
-        self.density_budget, self.color_budget = grown_budgets(logs, self.cfg.batch_rays, self.cfg.budget_margin,
-                                                               *old)
-        if (self.density_budget, self.color_budget) != old:
-            self._refresh_settings()
+        if logs["density_overflow"] > 0 or logs["color_overflow"] > 0:  # never without budgets
+            self._raise_budgets(*grown_budgets(logs, self.cfg.batch_rays, self.cfg.budget_margin,
+                                               self.density_budget, self.color_budget))
 
     # -- stepping ---------------------------------------------------------------------------
     def train_step(self) -> dict:
@@ -330,16 +410,30 @@ class TensoRFRun:
             o, d = view_rays(self.scene, view)
         else:
             o, d = camera_rays(K, c2w, H, W, self.scene.ndc)
-        out = render_image_rays(self.state.params, self.grid, o, d, self.settings, self.cfg.eval_chunk)
+        out = render_image_rays(self.state.params, self.grid, o, d, self.view_settings(), self.cfg.eval_chunk)
         return as_images(out, H, W)
+
+    def view_settings(self) -> RenderSettings:
+        """The settings views render with: budgets measured on the field as it is now, once there is an
+        alpha mask (the training budgets only rise; a chunk that overflows these renders again with
+        larger ones, so they need no room for growth)."""
+        if not self.masked:
+            return self.settings
+        if getattr(self, "_view_settings", (None, None))[0] != self.step:
+            density, color = measure_budgets(self.state.params, self.grid, self.rays, self.settings,
+                                             self.cfg.budget_margin)
+            chunk = self.cfg.eval_chunk
+            self._view_settings = (self.step, dataclasses.replace(
+                self.settings, density_budget=on_ladder(density, chunk), color_budget=on_ladder(color, chunk)))
+        return self._view_settings[1]
 
     # -- checkpoints ------------------------------------------------------------------------
     def checkpoint_meta(self) -> dict:
         """What, beyond the arrays, is needed to rebuild this run's shapes and schedule state."""
         f = self.state.params
-        return {"aabb": np.asarray(f.aabb).tolist(), "reso": f.resolution.tolist(),
-                "grid": None if self.grid is None else {"shape": list(self.grid.mask.shape),
-                                                        "aabb": np.asarray(self.grid.aabb).tolist()},
+        return {"aabb": np.asarray(f.aabb).tolist(), "reso": f.resolution.tolist(), "capacity": f.capacity.tolist(),
+                "grid": {"shape": list(self.grid.mask.shape), "aabb": np.asarray(self.grid.aabb).tolist()},
+                "masked": self.masked,
                 "density_budget": finite_or_none(self.density_budget),
                 "color_budget": finite_or_none(self.color_budget),
                 "decay_offset": self.decay_offset, "skipped_masks": self.skipped_masks}
@@ -349,11 +443,11 @@ class TensoRFRun:
 
     def like_tree(self, meta: dict):
         """A pytree of the right structure and shapes to load a checkpoint with ``meta``."""
-        field = build_field(self.cfg, np.asarray(meta["aabb"]), jax.random.PRNGKey(0), reso=meta["reso"])
-        state = init_state(field, build_optimizer(self.cfg, field, self.cfg.steps), self.state.key)
-        grid = None
-        if meta["grid"] is not None:
-            grid = OccupancyGrid(mask=jnp.zeros(meta["grid"]["shape"], bool), aabb=jnp.zeros((2, 3)))
+        field = build_field(self.cfg, np.asarray(meta["aabb"]), jax.random.PRNGKey(0), reso=meta["reso"],
+                            capacity=meta.get("capacity", meta["reso"]))
+        state = init_state(field, self.optimizer, self.state.key)
+        grid = OccupancyGrid(mask=jnp.zeros(meta["grid"]["shape"], bool), aabb=jnp.zeros((2, 3)),
+                             shape=jnp.zeros(3, jnp.int32), outside=jnp.asarray(False))
         return {"state": state, "grid": grid}
 
     def restore(self, tree, meta: dict):
@@ -362,6 +456,7 @@ class TensoRFRun:
         self.density_budget = math.inf if meta["density_budget"] is None else meta["density_budget"]
         self.color_budget = math.inf if meta["color_budget"] is None else meta["color_budget"]
         self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
-        self._install(state.params, int(state.step), state.key, opt_state=state.opt_state)
+        self.state = TrainState(state.params, state.opt_state, jnp.asarray(int(state.step), jnp.int32), state.key)
+        self.grid, self.masked = tree["grid"], meta["masked"]
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
-        self.grid = tree["grid"]
+        self._refresh_settings()

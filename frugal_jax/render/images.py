@@ -86,6 +86,24 @@ def grown_budgets(logs: dict, batch_rays: int, margin: float, density_budget: fl
     return density_budget, color_budget
 
 
+#: budget steps per doubling of :func:`on_ladder` (quarter octaves: at most 19 % above the need)
+LADDER_STEPS = 4
+
+
+def on_ladder(per_ray: float, n_rays: int, floor: float = 0.0) -> float:
+    """A budget of at least ``per_ray`` evaluations per ray, raised so that a batch of ``n_rays`` gets
+    a total on a fixed geometric ladder (2^(k/4) samples), and never below ``floor``.
+
+    A budget is a static shape of the compiled step: keeping it on a ladder, and only ever raising
+    it, bounds how many programs a run compiles (one per rung it climbs).
+    """
+    if math.isinf(per_ray):
+        return per_ray
+    total = max(1.0, per_ray * n_rays)
+    rung = math.ceil(LADDER_STEPS * math.log2(total) - 1e-9)
+    return max(floor, math.ceil(2.0 ** (rung / LADDER_STEPS)) / n_rays)
+
+
 def finite_or_none(x: float):
     """JSON has no infinity: an unlimited budget is stored as None."""
     return None if math.isinf(x) else x

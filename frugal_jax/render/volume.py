@@ -30,6 +30,9 @@ class RenderSettings:
         near, far: ray-parameter bounds.
         sampling: "box" (fixed steps from box entry, TensoRF) or "stratified" (bins in [near, far], NDC).
         step: distance between samples for "box".
+        step_ratio: if set, "box" samples every ``step_ratio`` x ``field.voxel_size()`` instead (a traced
+            step: a field whose grid grows inside a compiled step keeps one program); ``n_samples`` must
+            then cover the smallest voxel the run will have.
         density_budget: mean density evaluations per ray kept after empty-space skipping
             (the static budget is ceil(rays * density_budget)); >= n_samples disables truncation.
         color_budget: same for colour evaluations, taken on samples whose weight exceeds weight_threshold.
@@ -42,6 +45,7 @@ class RenderSettings:
     far: float
     sampling: str = "box"
     step: float = 0.01
+    step_ratio: float | None = None
     density_budget: float = math.inf
     color_budget: float = math.inf
     weight_threshold: float = 1e-4
@@ -54,13 +58,14 @@ class RenderSettings:
         return int(math.ceil(n_rays * per_ray))
 
 
-def sample_rays(origins, directions, aabb, settings: RenderSettings, key, randomize: bool):
-    """Sample distances t (B, N), world-step deltas (B, N) and validity (B, N) for rays (B, 3)."""
+def sample_rays(origins, directions, aabb, settings: RenderSettings, key, randomize: bool, step=None):
+    """Sample distances t (B, N), world-step deltas (B, N) and validity (B, N) for rays (B, 3); ``step``
+    (possibly traced) replaces ``settings.step`` for "box" sampling."""
     B, N = origins.shape[0], settings.n_samples
     if settings.sampling == "box":
         u = ray_jitter(key, B, N, randomize, per_sample=False)
         t, deltas, valid = jax.vmap(march_box, in_axes=(0, 0, None, None, None, None, None, 0))(
-            origins, directions, aabb, settings.near, settings.far, N, settings.step, u)
+            origins, directions, aabb, settings.near, settings.far, N, settings.step if step is None else step, u)
     elif settings.sampling == "stratified":
         u = ray_jitter(key, B, N, randomize, per_sample=True)
         t, deltas = jax.vmap(stratified, in_axes=(None, None, None, 0))(settings.near, settings.far, N, u)
@@ -91,7 +96,8 @@ def render_rays(field, occupancy, origins, directions, key, settings: RenderSett
         passing empty-space skipping).
     """
     B, N = origins.shape[0], settings.n_samples
-    t, deltas, valid = sample_rays(origins, directions, field.aabb, settings, key, randomize)
+    step = None if settings.step_ratio is None else settings.step_ratio * field.voxel_size()
+    t, deltas, valid = sample_rays(origins, directions, field.aabb, settings, key, randomize, step)
     points = origins[:, None, :] + t[..., None] * directions[:, None, :]
     flat_pts = points.reshape(-1, 3)
     keep = valid.reshape(-1)

@@ -21,7 +21,7 @@ class TrainState(eqx.Module):
 
 def init_state(params, optimizer: optax.GradientTransformation, key, step: int = 0) -> TrainState:
     """A fresh TrainState (optimiser initialised on the array leaves of params)."""
-    opt_state = optimizer.init(eqx.filter(params, eqx.is_array))
+    opt_state = optimizer.init(eqx.filter(params, eqx.is_inexact_array))
     return TrainState(params, opt_state, jnp.asarray(step, jnp.int32), key)
 
 
@@ -45,7 +45,7 @@ def make_train_step(loss_fn: Callable, optimizer: optax.GradientTransformation):
     def train_step(state: TrainState, *args):
         key, sub = jax.random.split(state.key)
         (total, aux), grads = eqx.filter_value_and_grad(loss_fn, has_aux=True)(state.params, sub, *args)
-        updates, opt_state = optimizer.update(grads, state.opt_state, eqx.filter(state.params, eqx.is_array))
+        updates, opt_state = optimizer.update(grads, state.opt_state, eqx.filter(state.params, eqx.is_inexact_array))
         params = eqx.apply_updates(state.params, updates)
         aux = dict(aux, loss=total)
         return TrainState(params, opt_state, state.step + 1, key), aux

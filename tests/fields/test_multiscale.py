@@ -105,7 +105,7 @@ def test_factor_one_and_shared_leaves():
     assert scale_view(field, 1) is field
     assert multiscale_fields(field, factors=(1,))[0] is field
 
-    def check(fld):  # traced once, not compiled: identity of the traced leaves is sharing
+    def check(fld):  # traced (once, not compiled) and eagerly: identity of the leaves is sharing
         views = multiscale_fields(fld)
         assert views[0] is fld and len(views) == 3
         for view in views[1:] + (scale_view(fld, 4, "bilinear"),):
@@ -116,7 +116,10 @@ def test_factor_one_and_shared_leaves():
                 (fld.density_shift, fld.distance_scale, fld.density_activation)
         return views
 
-    views = eqx.filter_eval_shape(check, field)
+    traced = eqx.filter_eval_shape(check, field)
+    np.testing.assert_array_equal(traced[1].capacity, (9, 6, 5))
+    np.testing.assert_array_equal(traced[2].capacity, (3, 2, 2))
+    views = check(field)
     np.testing.assert_array_equal(views[1].resolution, (9, 6, 5))
     np.testing.assert_array_equal(views[2].resolution, (3, 2, 2))
 
