@@ -191,7 +191,7 @@ def summarise(run, mode: Mode, result: dict, views, peak: float) -> dict:
 def render_modes(run) -> list[Mode]:
     """The three ways (a), (b), (c) of rendering the run's field."""
     full = dataclasses.replace(run.settings, density_budget=math.inf, color_budget=math.inf)
-    return [Mode("a", "grid + compaction", run.grid, run.settings),
+    return [Mode("a", "grid + compaction", run.grid, run.view_settings()),  # the budgets views render with
             Mode("b", "no grid, full budgets", None, full),
             Mode("c", "grid, full budgets", run.grid, full)]
 
@@ -248,11 +248,11 @@ def report(command: str, facts: dict, peak: float, run, curve, full: dict, compa
         f"Run: TensoRF, preset \"fast\", {run.step} steps, {run.scene.width}x{run.scene.height} images "
         f"(as `make demo`); final grid {'x'.join(str(int(r)) for r in run.state.params.resolution)}, "
         f"occupancy grid {'x'.join(str(int(r)) for r in run.grid.mask.shape)} "
-        f"({100 * float(run.grid.fraction):.1f} % occupied), budgets {s.density_budget:.2f} density / "
-        f"{s.color_budget:.2f} colour samples per ray.",
+        f"({100 * float(run.grid.fraction):.1f} % occupied), training budgets {s.density_budget:.2f} "
+        f"density / {s.color_budget:.2f} colour samples per ray.",
         "## Test PSNR against training seconds",
-        "Seconds are the training steps' wall time, XLA compilation included (each grid upsampling, "
-        "alpha-mask update and budget change recompiles the step); evaluation is not counted.",
+        "Seconds are the training steps' wall time, XLA compilation included (the step compiles twice: "
+        "before the first alpha mask, and after it, which shrinks the box); evaluation is not counted.",
         curve_table,
         "## Rendering every test view with the run's settings (grid + compaction)",
         f"Median of {repeats} passes over all test views after a warm-up pass. Samples per ray count "
