@@ -252,6 +252,7 @@ class TensoRFRun:
         self.skipped_masks = 0
         self.density_budget = math.inf
         self.color_budget = math.inf
+        self._view_settings = (None, None)  # (step, settings) views last rendered with
         self.objective = self.initial_objective()  # users may add terms; events only reweight
         self.optimizer = build_optimizer(cfg, field, cfg.steps)  # one optimiser and one step for the run
         self._train_step = make_train_step(self.loss_fn, self.optimizer)
@@ -419,7 +420,7 @@ class TensoRFRun:
         larger ones, so they need no room for growth)."""
         if not self.masked:
             return self.settings
-        if getattr(self, "_view_settings", (None, None))[0] != self.step:
+        if self._view_settings[0] != self.step:
             density, color = measure_budgets(self.state.params, self.grid, self.rays, self.settings,
                                              self.cfg.budget_margin)
             chunk = self.cfg.eval_chunk
@@ -456,7 +457,7 @@ class TensoRFRun:
         self.density_budget = math.inf if meta["density_budget"] is None else meta["density_budget"]
         self.color_budget = math.inf if meta["color_budget"] is None else meta["color_budget"]
         self.decay_offset, self.skipped_masks = meta["decay_offset"], meta["skipped_masks"]
-        self.state = TrainState(state.params, state.opt_state, jnp.asarray(int(state.step), jnp.int32), state.key)
+        self.state = state
         self.grid, self.masked = tree["grid"], meta["masked"]
         self.objective = reweight(self.objective, l1=self.l1_weight(self.step))
         self._refresh_settings()
